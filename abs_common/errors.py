@@ -1,0 +1,35 @@
+"""One small error hierarchy, subclassing the built-ins as python-control does."""
+
+from __future__ import annotations
+
+
+class AbsHilError(Exception):
+    """Base of every error abs-hil raises on purpose."""
+
+
+class ConfigError(AbsHilError, ValueError):
+    """A configuration or scenario value is wrong.
+
+    The message names the file (when there is one), the key and what was expected.
+    """
+
+    def __init__(self, key: str, expected: str, got: object = None, *, source: str | None = None):
+        self.key = key
+        self.expected = expected
+        self.got = got
+        self.source = source
+        where = f"{source}: " if source else ""
+        got_text = "" if got is None else f", but got {got!r}"
+        super().__init__(f"{where}{key}: expected {expected}{got_text}")
+
+
+class CodecError(AbsHilError, ValueError):
+    """A frame cannot be encoded or decoded (unknown ID, bad length, out of range)."""
+
+
+class DbcError(ConfigError):
+    """The DBC is missing, malformed, or does not match what the code expects."""
+
+
+class BusFault(AbsHilError, OSError):
+    """The CAN interface failed (down, gone, bus-off, buffer full)."""

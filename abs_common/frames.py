@@ -1,0 +1,73 @@
+"""What crosses the bus, as plain data. SI units, equal to the DBC's units."""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+
+class AbsMode(enum.IntEnum):
+    """The ECU's mode, carried in the valve command (DBC signal ``ecu_mode``)."""
+
+    PASSIVE = 0      # ABS not intervening (below stop speed, or before first brake)
+    ACTIVE = 1       # slip control running
+    DEGRADED = 2     # sensor data missing/invalid: holding the last valid estimate
+    FAILSAFE = 3     # ABS off, valves at base braking (inlet open, outlet closed)
+
+
+@dataclass(frozen=True, slots=True)
+class SensorReading:
+    """What the plant's sensors report each step.
+
+    wheel_speed: ω (x1), rad/s. chamber_pressure: x2, Pa.
+    vehicle_speed: v, the reference vehicle speed a test bench provides, m/s.
+    """
+
+    wheel_speed: float
+    chamber_pressure: float
+    vehicle_speed: float
+
+
+@dataclass(frozen=True, slots=True)
+class ValveCommand:
+    """Duty ratios of the inlet (D_v1) and outlet (D_v2) solenoid valves, each in [0, 1].
+
+    The paper's inputs are u1 = 1 − inlet_duty and u2 = outlet_duty.
+    """
+
+    inlet_duty: float
+    outlet_duty: float
+    mode: AbsMode = AbsMode.ACTIVE
+
+
+# Base braking: inlet open, outlet closed. It is also what de-energised solenoids
+# do on real hardware (inlet normally open, outlet normally closed).
+BASE_BRAKING = ValveCommand(inlet_duty=1.0, outlet_duty=0.0, mode=AbsMode.FAILSAFE)
+
+
+@dataclass(frozen=True, slots=True)
+class SlipTargetHint:
+    """The bench's surface hint: the slip target λ_opt and the surface code (0 = unknown)."""
+
+    slip_target: float
+    surface_code: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class PlantTruth:
+    """What the plant knows and no sensor measures; for logs, plots and metrics.
+
+    slip: λ in [0, 1]. friction: μ(λ). wheel_cylinder_pressure: p_w = x2(t − T), Pa.
+    caliper_momentum: x3, kg·m/s. caliper_displacement: x4, m. distance: travelled, m.
+    """
+
+    time: float
+    slip: float
+    friction: float
+    surface_code: int
+    surface_name: str
+    wheel_cylinder_pressure: float
+    caliper_momentum: float
+    caliper_displacement: float
+    distance: float
+    vehicle_speed: float
