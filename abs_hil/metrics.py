@@ -1,0 +1,80 @@
+"""Metrics of a stop, computed the same way for the offline sim and the rig."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+LOCK_SPEED = 15.0 / 3.6          # m/s: wheel lock counts only above 15 km/h (R13-H)
+LOCK_SLIP = 0.9                  # slip above which the wheel counts as locked
+SETTLE_WINDOW = 0.05             # s excluded after each surface change for slip_mae_settled
+
+
+@dataclass(frozen=True, slots=True)
+class StopMetrics:
+    """slip_mae: mean |λ − λ_opt| over the run (λ_opt of the true surface).
+    slip_mae_settled: the same without the 50 ms after each surface change.
+    max_slip: the largest slip. stop_time_s / stop_distance_m: when and where the
+    vehicle fell below the stop speed (NaN if it did not within the duration).
+    wheel_lock_s: time with v > 15 km/h and slip > 0.9. longest_lock_s: the longest
+    such episode. wall_time_s and realtime_factor: simulated time / wall time.
+    """
+
+    slip_mae: float
+    slip_mae_settled: float
+    max_slip: float
+    stop_time_s: float
+    stop_distance_m: float
+    wheel_lock_s: float
+    longest_lock_s: float
+    vehicle_stopped: bool
+    steps: int
+    wall_time_s: float
+    realtime_factor: float
+
+    def as_dict(self) -> dict[str, float | int | bool | None]:
+        out: dict[str, float | int | bool | None] = {}
+        for name in self.__slots__:
+            value = getattr(self, name)
+            out[name] = None if isinstance(value, float) and math.isnan(value) else value
+        return out
+
+
+def stop_metrics(time: np.ndarray, slip: np.ndarray, slip_target: np.ndarray, vehicle_speed: np.ndarray,
+                 distance: np.ndarray, *, dt: float, stop_speed: float, surface_changes: Sequence[float],
+                 final_time: float, final_distance: float, final_speed: float,
+                 wall_time_s: float = math.nan) -> StopMetrics:
+    """Metrics from per-step samples taken while the ABS ran (v ≥ stop_speed).
+
+    ``final_*`` describe the plant after the last step (where the run ended).
+    """
+    time = np.asarray(time, dtype=float)
+    slip = np.asarray(slip, dtype=float)
+    error = np.abs(slip - np.asarray(slip_target, dtype=float))
+    settled = np.ones(time.shape, dtype=bool)
+    for change in surface_changes:
+        settled &= ~((time >= change) & (time < change + SETTLE_WINDOW))
+    locked = (np.asarray(vehicle_speed) > LOCK_SPEED) & (slip > LOCK_SLIP)
+    longest = 0
+    run = 0
+    for flag in locked:
+        run = run + 1 if flag else 0
+        longest = max(longest, run)
+    stopped = final_speed < stop_speed
+    sim_time = final_time
+    return StopMetrics(
+        slip_mae=float(error.mean()) if error.size else math.nan,
+        slip_mae_settled=float(error[settled].mean()) if settled.any() else math.nan,
+        max_slip=float(slip.max()) if slip.size else math.nan,
+        stop_time_s=float(final_time) if stopped else math.nan,
+        stop_distance_m=float(final_distance) if stopped else math.nan,
+        wheel_lock_s=float(locked.sum() * dt),
+        longest_lock_s=float(longest * dt),
+        vehicle_stopped=bool(stopped),
+        steps=int(time.size),
+        wall_time_s=float(wall_time_s),
+        realtime_factor=float(sim_time / wall_time_s) if wall_time_s and wall_time_s > 0 else math.nan,
+    )

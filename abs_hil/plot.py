@@ -1,0 +1,95 @@
+"""Plots of a run: the panels of the paper's Figures 4–8 in one PNG.
+
+matplotlib is imported here only, never on the ECU's or the plant's import path.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Mapping
+
+import numpy as np
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_run(columns: Mapping[str, np.ndarray], path: str | Path, *, title: str = "",
+             theta: np.ndarray | None = None, surface_changes: tuple[float, ...] = ()) -> Path:
+    """Write one PNG with six panels: wheel speed vs ω_opt (Fig. 4), slip vs λ_opt
+    (Fig. 5), D̂1 and D̂2 (Fig. 6), θ̂ (Fig. 7), valve duties and pressures (Fig. 8).
+
+    ``columns`` holds arrays named as abs_hil.sim.TRACE_COLUMNS (missing ones are skipped).
+    """
+    plt = _pyplot()
+    t = np.asarray(columns["time"])
+    fig, axes = plt.subplots(3, 2, figsize=(13, 10), sharex=True)
+    ax = axes.ravel()
+
+    def has(name: str) -> bool:
+        return name in columns and np.isfinite(np.asarray(columns[name], dtype=float)).any()
+
+    ax[0].plot(t, columns["wheel_speed"], label="wheel speed ω")
+    if has("wheel_speed_target"):
+        ax[0].plot(t, columns["wheel_speed_target"], "--", label="target ω_opt")
+    if has("vehicle_speed"):
+        ax[0].plot(t, np.asarray(columns["vehicle_speed"]) / 0.3, ":", label="v/Φ (free rolling)")
+    ax[0].set_ylabel("rad/s")
+    ax[0].set_title("Wheel speed (Fig. 4)")
+
+    ax[1].plot(t, columns["slip"], label="slip λ")
+    ax[1].plot(t, columns["slip_target"], "--", label="target λ_opt")
+    ax[1].set_ylabel("slip")
+    ax[1].set_ylim(-0.02, max(0.5, float(np.nanmax(columns["slip"])) * 1.05) if len(t) else 1.0)
+    ax[1].set_title("Slip (Fig. 5)")
+
+    if has("d1_estimate"):
+        ax[2].plot(t, columns["d1_estimate"], label="D̂1 (rad/s²)")
+        ax[2].set_ylabel("D̂1, rad/s²")
+        if has("d2_estimate"):
+            twin = ax[2].twinx()
+            twin.plot(t, np.asarray(columns["d2_estimate"]) / 1e6, color="tab:red", alpha=0.7, label="D̂2 (MPa/s)")
+            twin.set_ylabel("D̂2, MPa/s", color="tab:red")
+    ax[2].set_title("Disturbance estimates (Fig. 6)")
+
+    if theta is not None and theta.size:
+        for i in range(theta.shape[1]):
+            ax[3].plot(t, theta[:, i], label=f"θ̂{i + 1}")
+    elif has("theta_norm"):
+        ax[3].plot(t, columns["theta_norm"], label="‖θ̂‖")
+    ax[3].set_title("RBF weights θ̂ (Fig. 7)")
+
+    ax[4].plot(t, columns["inlet_valve_duty"], label="inlet duty D_v1", lw=0.8)
+    ax[4].plot(t, columns["outlet_valve_duty"], label="outlet duty D_v2", lw=0.8)
+    ax[4].set_ylim(-0.05, 1.05)
+    ax[4].set_title("Valve duties (Fig. 8)")
+    ax[4].set_xlabel("time, s")
+
+    ax[5].plot(t, np.asarray(columns["chamber_pressure"]) / 1e6, label="chamber x2")
+    if has("wheel_cylinder_pressure"):
+        ax[5].plot(t, np.asarray(columns["wheel_cylinder_pressure"]) / 1e6, label="wheel cylinder x2(t−T)")
+    if has("pressure_command"):
+        ax[5].plot(t, np.asarray(columns["pressure_command"]) / 1e6, "--", label="command ᾱ1", lw=0.8)
+    ax[5].set_ylabel("MPa")
+    ax[5].set_title("Pressure")
+    ax[5].set_xlabel("time, s")
+
+    for a in ax:
+        for change in surface_changes:
+            a.axvline(change, color="grey", lw=0.6, ls=":")
+        if a.get_legend_handles_labels()[0]:
+            a.legend(loc="best", fontsize=8)
+        a.grid(alpha=0.3)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    out = Path(path)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out

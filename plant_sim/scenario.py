@@ -1,0 +1,236 @@
+"""Scenario files (TOML): what the road, the car and the disturbances do during one stop.
+
+Schema (every key is checked; an error names the file, the key and what was expected)::
+
+    name = "paper"                 # text
+    stop_speed = 1.0               # m/s: the run and the ABS end below it (default 1.0)
+    duration = 10.0                # s: upper bound of the run
+
+    [initial]
+    vehicle_speed = 40.26          # m/s
+    wheel_speed = 134.2            # rad/s, optional: default vehicle_speed/Φ (free rolling)
+    chamber_pressure = 0.01        # Pa, optional (the paper's x2(0))
+
+    [[surfaces]]                   # one table per change, in time order, the first at 0
+    at = 0.0                       # s
+    name = "snow"                  # snow, wet, dry (Table 3), ice; or a custom name with
+    # B = 5.0, C = 2.0, D = 0.3, E = 1.0, slip_target = 0.05   (custom surfaces need all five;
+    #                                 a known name may override any of them)
+
+    [disturbances]                 # each a list of sines {amplitude, frequency (Hz), phase (rad)}
+    d1 = [{amplitude = 10.0, frequency = 3.0, phase = 0.0}]   # rad/s², added to ω'
+    d2 = []                                                    # Pa/s, added to x2'
+
+    [delay]                        # T(t) = mean + amplitude·sin(2π·frequency·t), s
+    mean = 0.02
+    amplitude = 0.005
+    frequency = 0.0796
+
+    [plant]                        # overrides of plant parameters by paper symbol:
+    k_p = 3.3e-4                   # the plant changes, the controller does not know (mismatch)
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any, Mapping
+
+from abs_common.errors import ConfigError
+from abs_common.params import NOMINAL, PAPER_DELAY, SURFACES, DelaySchedule, Surface, require_range
+
+from .config import PlantConfig, Sine, SurfaceChange
+
+_TOP_KEYS = {"name", "stop_speed", "duration", "initial", "surfaces", "disturbances", "delay", "plant"}
+_SURFACE_COEFFS = ("B", "C", "D", "E", "slip_target")
+
+
+@dataclass(frozen=True, slots=True)
+class Scenario:
+    """A named stop: the plant's configuration plus when the run ends."""
+
+    name: str
+    plant: PlantConfig
+    stop_speed: float = 1.0
+    duration: float = 10.0
+    source: str | None = None
+
+    @property
+    def surface_change_times(self) -> tuple[float, ...]:
+        return tuple(change.at for change in self.plant.surfaces[1:])
+
+
+def builtin_scenarios() -> dict[str, Path]:
+    """The scenarios shipped with the package, by name (``paper`` …)."""
+    folder = resources.files("scenarios")
+    return {Path(str(p)).stem: Path(str(p)) for p in folder.iterdir() if str(p).endswith(".toml")}
+
+
+def resolve(path_or_name: str | Path) -> Path:
+    """A path to a scenario file, or the name of a shipped one."""
+    path = Path(path_or_name)
+    if path.exists():
+        return path
+    shipped = builtin_scenarios()
+    if str(path_or_name) in shipped:
+        return shipped[str(path_or_name)]
+    raise ConfigError("scenario", f"an existing TOML file or one of {', '.join(sorted(shipped))}",
+                      str(path_or_name))
+
+
+def load_scenario(path_or_name: str | Path) -> Scenario:
+    """Read and validate a scenario file.
+
+    Raises:
+        ConfigError: the file is missing, is not TOML, or a key is wrong; the message
+            names the file, the key and what was expected.
+    """
+    path = resolve(path_or_name)
+    source = str(path)
+    try:
+        with open(path, "rb") as fh:
+            data = tomllib.load(fh)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError("(file)", f"valid TOML ({exc})", source=source) from exc
+    except OSError as exc:
+        raise ConfigError("(file)", f"a readable file ({exc.strerror})", source=source) from exc
+    return scenario_from_dict(data, source=source)
+
+
+def scenario_from_dict(data: Mapping[str, Any], *, source: str | None = None) -> Scenario:
+    """Validate a scenario given as a dict (the TOML's tables)."""
+    try:
+        return _parse(data, source)
+    except ConfigError as exc:
+        if exc.source is None and source is not None:
+            raise ConfigError(exc.key, exc.expected, exc.got, source=source) from None
+        raise
+
+
+def _table(data: Mapping[str, Any], key: str, source: str | None) -> Mapping[str, Any]:
+    value = data.get(key, {})
+    if not isinstance(value, Mapping):
+        raise ConfigError(key, "a table", value, source=source)
+    return value
+
+
+def _check_keys(table: Mapping[str, Any], allowed: set[str], prefix: str, source: str | None) -> None:
+    for key in table:
+        if key not in allowed:
+            raise ConfigError(f"{prefix}{key}", f"one of {', '.join(sorted(allowed))} (unknown key)", source=source)
+
+
+def _parse(data: Mapping[str, Any], source: str | None) -> Scenario:
+    _check_keys(data, _TOP_KEYS, "", source)
+    name = data.get("name", Path(source).stem if source else "scenario")
+    if not isinstance(name, str) or not name:
+        raise ConfigError("name", "a non-empty string", name, source=source)
+    stop_speed = require_range("stop_speed", data.get("stop_speed", 1.0), 0.0, 50.0, low_open=True, source=source)
+    duration = require_range("duration", data.get("duration", 10.0), 0.0, 600.0, low_open=True, source=source)
+
+    params = NOMINAL.with_overrides(_table(data, "plant", source), source=source)
+
+    initial = _table(data, "initial", source)
+    _check_keys(initial, {"vehicle_speed", "wheel_speed", "chamber_pressure"}, "initial.", source)
+    if "vehicle_speed" not in initial:
+        raise ConfigError("initial.vehicle_speed", "a speed in m/s (required)", source=source)
+    vehicle_speed = require_range("initial.vehicle_speed", initial["vehicle_speed"], 0.0, 100.0,
+                                  low_open=True, source=source)
+    if vehicle_speed <= stop_speed:
+        raise ConfigError("initial.vehicle_speed", f"a speed above stop_speed = {stop_speed:g} m/s",
+                          vehicle_speed, source=source)
+    wheel_speed = None
+    if "wheel_speed" in initial:
+        wheel_speed = require_range("initial.wheel_speed", initial["wheel_speed"], 0.0, 1000.0, source=source)
+    chamber_pressure = require_range("initial.chamber_pressure", initial.get("chamber_pressure", 0.01),
+                                     0.0, params.supply_pressure, source=source)
+
+    surfaces = _parse_surfaces(data.get("surfaces"), duration, source)
+
+    disturbances = _table(data, "disturbances", source)
+    _check_keys(disturbances, {"d1", "d2"}, "disturbances.", source)
+    d1 = _parse_sines(disturbances.get("d1", []), "disturbances.d1", 1e4, source)
+    d2 = _parse_sines(disturbances.get("d2", []), "disturbances.d2", 1e10, source)
+
+    delay_table = _table(data, "delay", source)
+    _check_keys(delay_table, {"mean", "amplitude", "frequency"}, "delay.", source)
+    try:
+        delay = DelaySchedule(
+            mean=delay_table.get("mean", PAPER_DELAY.mean),
+            amplitude=delay_table.get("amplitude", PAPER_DELAY.amplitude),
+            frequency=delay_table.get("frequency", PAPER_DELAY.frequency),
+        )
+    except ConfigError as exc:
+        raise ConfigError(exc.key, exc.expected, exc.got, source=source) from None
+
+    plant = PlantConfig(params=params, surfaces=surfaces, d1=d1, d2=d2, delay=delay,
+                        initial_vehicle_speed=vehicle_speed, initial_wheel_speed=wheel_speed,
+                        initial_chamber_pressure=chamber_pressure)
+    return Scenario(name=name, plant=plant, stop_speed=stop_speed, duration=duration, source=source)
+
+
+def _parse_surfaces(entries: Any, duration: float, source: str | None) -> tuple[SurfaceChange, ...]:
+    if entries is None:
+        raise ConfigError("surfaces", "at least one [[surfaces]] table", source=source)
+    if not isinstance(entries, list) or not entries:
+        raise ConfigError("surfaces", "a non-empty array of tables ([[surfaces]])", entries, source=source)
+    changes: list[SurfaceChange] = []
+    previous = -math.inf
+    for i, entry in enumerate(entries):
+        key = f"surfaces[{i}]"
+        if not isinstance(entry, Mapping):
+            raise ConfigError(key, "a table with at and name", entry, source=source)
+        _check_keys(entry, {"at", "name", *_SURFACE_COEFFS}, f"{key}.", source)
+        if "at" not in entry:
+            raise ConfigError(f"{key}.at", "a time in s (required)", source=source)
+        at = require_range(f"{key}.at", entry["at"], 0.0, duration, source=source)
+        if i == 0 and at != 0.0:
+            raise ConfigError(f"{key}.at", "0 (the first surface starts the run)", at, source=source)
+        if at <= previous:
+            raise ConfigError(f"{key}.at", f"a time after surfaces[{i-1}].at = {previous:g}", at, source=source)
+        previous = at
+        name = entry.get("name")
+        if not isinstance(name, str) or not name:
+            raise ConfigError(f"{key}.name", f"a surface name ({', '.join(SURFACES)}, or custom with "
+                              "B, C, D, E, slip_target)", name, source=source)
+        coeffs = {k: entry[k] for k in _SURFACE_COEFFS if k in entry}
+        base = SURFACES.get(name)
+        if base is None:
+            missing = [k for k in _SURFACE_COEFFS if k not in coeffs]
+            if missing:
+                raise ConfigError(f"{key}.name", f"one of {', '.join(SURFACES)}, or a custom surface with "
+                                  f"all of B, C, D, E, slip_target (missing {', '.join(missing)})", name,
+                                  source=source)
+            values = {**coeffs, "code": 5}
+        else:
+            values = {"B": base.B, "C": base.C, "D": base.D, "E": base.E, "slip_target": base.slip_target,
+                      "code": base.code if not coeffs else 5, **coeffs}
+        try:
+            surface = Surface(name=name, **values)
+        except ConfigError as exc:
+            raise ConfigError(f"{key}.{exc.key.rsplit('.', 1)[-1]}", exc.expected, exc.got, source=source) from None
+        changes.append(SurfaceChange(at, surface))
+    return tuple(changes)
+
+
+def _parse_sines(entries: Any, key: str, max_amplitude: float, source: str | None) -> tuple[Sine, ...]:
+    if not isinstance(entries, list):
+        raise ConfigError(key, "an array of {amplitude, frequency, phase} tables", entries, source=source)
+    sines = []
+    for i, entry in enumerate(entries):
+        item = f"{key}[{i}]"
+        if not isinstance(entry, Mapping):
+            raise ConfigError(item, "a table {amplitude, frequency, phase}", entry, source=source)
+        _check_keys(entry, {"amplitude", "frequency", "phase"}, f"{item}.", source)
+        for required in ("amplitude", "frequency"):
+            if required not in entry:
+                raise ConfigError(f"{item}.{required}", "a number (required)", source=source)
+        sines.append(Sine(
+            amplitude=require_range(f"{item}.amplitude", entry["amplitude"], -max_amplitude, max_amplitude, source=source),
+            frequency=require_range(f"{item}.frequency", entry["frequency"], 0.0, 500.0, source=source),
+            phase=require_range(f"{item}.phase", entry.get("phase", 0.0), -100.0, 100.0, source=source),
+        ))
+    return tuple(sines)
