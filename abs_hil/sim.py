@@ -12,8 +12,9 @@ from typing import Callable
 
 import numpy as np
 
-from abs_common.frames import AbsMode, SensorReading, ValveCommand
+from abs_common.frames import SensorReading, SlipTargetHint, ValveCommand
 from ecu.base import Controller, ControllerInput
+from plant_sim.bench import HintSender
 from plant_sim.model import Plant
 from plant_sim.scenario import Scenario
 
@@ -86,18 +87,28 @@ class TraceRecorder:
         return Trace(columns, theta)
 
 
-Quantiser = Callable[[SensorReading], SensorReading]
+def bus_quantisers(codec) -> dict:
+    """run_offline keyword arguments that make it see what the bus does: the DBC's
+    resolution on sensors, slip target and commands, and the hint's cycle."""
+    return {
+        "quantise_reading": codec.quantise,
+        "quantise_command": codec.quantise,
+        "quantise_slip_target": lambda value: codec.quantise(SlipTargetHint(value)).slip_target,
+        "hint_cycle": codec.cycle_time("SlipTarget"),
+    }
 
 
 def run_offline(scenario: Scenario, controller: Controller, dt: float = 1e-3, *,
                 quantise_reading: Callable[[SensorReading], SensorReading] | None = None,
                 quantise_command: Callable[[ValveCommand], ValveCommand] | None = None,
                 quantise_slip_target: Callable[[float], float] | None = None,
-                plant: Plant | None = None) -> RunResult:
+                plant: Plant | None = None, hint_cycle: float | None = None) -> RunResult:
     """Run one stop: at each step the controller sees the plant's sensors and the
     bench's slip target (the true surface's λ_opt), and its command is held for dt.
 
-    ``plant`` defaults to a new ``Plant(scenario.plant)``.
+    ``plant`` defaults to a new ``Plant(scenario.plant)``. ``hint_cycle`` (s): the
+    bench's SlipTarget frames go out at that cycle and on change (plant_sim.bench),
+    as on the bus; None hands the controller the true λ_opt at every step.
     ``quantise_*`` reproduce what the bus does to values (DBC factor and range), so
     a lockstep run over the bus gives exactly these metrics.
 
@@ -109,13 +120,19 @@ def run_offline(scenario: Scenario, controller: Controller, dt: float = 1e-3, *,
     recorder = TraceRecorder()
     stop_speed = scenario.stop_speed
     steps = int(math.floor(scenario.duration / dt + 1e-9))
+    hints = HintSender(hint_cycle) if hint_cycle is not None else None
+    slip_target = plant.surface.slip_target
     reading = plant.reading()
     started = _time.perf_counter()
     for _ in range(steps):
         truth = plant.truth()
         if truth.vehicle_speed < stop_speed:
             break
-        slip_target = plant.surface.slip_target
+        surface = plant.surface
+        if hints is None:
+            slip_target = surface.slip_target
+        elif hints.due(truth.time, SlipTargetHint(surface.slip_target, surface.code)):
+            slip_target = surface.slip_target
         if quantise_slip_target is not None:
             slip_target = quantise_slip_target(slip_target)
         seen = reading if quantise_reading is None else quantise_reading(reading)

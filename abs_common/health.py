@@ -1,0 +1,139 @@
+"""Receive health, driven by the DBC: every frame is decoded, checked and counted.
+
+For each protected (E2E profile 2) message: CRC with its data ID, and the alive
+counter's step (1 is fresh; 0 repeated; 2..max_delta fresh after lost frames;
+more is out of order). Each message has a timeout of ``timeout_cycles`` × its
+GenMsgCycleTime. Unknown IDs, wrong lengths and out-of-range values are counted.
+Nothing here raises for a bad frame: a receive loop can never die of one.
+"""
+
+from __future__ import annotations
+
+import enum
+from typing import Any, Iterable
+
+from .codec import Codec, Decoded, FrameLengthError, UnknownFrameError
+
+
+class FrameStatus(enum.Enum):
+    FRESH = "fresh"                 # valid and new: use it
+    REPEATED = "repeated_counter"   # valid but the same counter as the last: not new data
+    UNKNOWN = "unknown_id"
+    WRONG_LENGTH = "wrong_length"
+    BAD_CRC = "bad_crc"
+    OUT_OF_RANGE = "out_of_range"
+    OUT_OF_ORDER = "out_of_order_counter"
+    NOT_FOR_US = "not_for_us"       # a known frame this node does not receive (e.g. its own ID)
+
+
+ERROR_KINDS = ("unknown_id", "wrong_length", "bad_crc", "out_of_range", "repeated_counter",
+               "skipped_counter", "out_of_order_counter", "timeouts")
+
+
+class ReceiveHealth:
+    """Counts what arrives, per message and per kind of error.
+
+    ``receives``: the names of the messages this node consumes (others are counted
+    as ``not_for_us``, never as errors). ``max_delta``: the largest counter step
+    accepted as fresh (AUTOSAR's MaxDeltaCounter).
+    """
+
+    def __init__(self, codec: Codec, receives: Iterable[str], *, timeout_cycles: float = 3.0,
+                 max_delta: int = 3) -> None:
+        self.codec = codec
+        self.receives = frozenset(receives)
+        self.max_delta = max_delta
+        self.timeout = {name: timeout_cycles * codec.cycle_time(name) for name in self.receives}
+        self.frames: dict[int, int] = {}                 # every frame seen, by arbitration ID
+        self.errors: dict[str, int] = {kind: 0 for kind in ERROR_KINDS}
+        self.errors_by_message: dict[str, dict[str, int]] = {}
+        self.last_counter: dict[str, int] = {}
+        self.last_valid: dict[str, float] = {}
+        self.latest: dict[str, Decoded] = {}
+        self._stale: set[str] = set()
+
+    # -- per frame ---------------------------------------------------------------------
+    def accept(self, msg: Any, now: float) -> tuple[FrameStatus, Decoded | None]:
+        """Decode and check one ``can.Message``; the Decoded is returned for FRESH and REPEATED."""
+        arbitration_id = msg.arbitration_id
+        frames = self.frames
+        frames[arbitration_id] = frames.get(arbitration_id, 0) + 1
+        try:
+            decoded = self.codec.decode_message(msg)
+        except UnknownFrameError:
+            self._count("unknown_id", None)
+            return FrameStatus.UNKNOWN, None
+        except FrameLengthError:
+            self._count("wrong_length", self._name_or_none(arbitration_id))
+            return FrameStatus.WRONG_LENGTH, None
+        name = decoded.name
+        if name not in self.receives:
+            return FrameStatus.NOT_FOR_US, decoded
+        if decoded.crc_ok is False:
+            self._count("bad_crc", name)
+            return FrameStatus.BAD_CRC, None
+        if not decoded.in_range:
+            self._count("out_of_range", name)
+            return FrameStatus.OUT_OF_RANGE, None
+        counter = decoded.counter
+        if counter is not None:
+            last = self.last_counter.get(name)
+            if last is not None:
+                delta = (counter - last) % 16
+                if delta == 0:
+                    self._count("repeated_counter", name)
+                    return FrameStatus.REPEATED, decoded
+                if delta > self.max_delta:
+                    self._count("out_of_order_counter", name)
+                    self.last_counter[name] = counter   # resynchronise on the next frame
+                    return FrameStatus.OUT_OF_ORDER, None
+                if delta > 1:
+                    self._count("skipped_counter", name, delta - 1)
+            self.last_counter[name] = counter
+        self.last_valid[name] = now
+        self.latest[name] = decoded
+        self._stale.discard(name)
+        return FrameStatus.FRESH, decoded
+
+    # -- timeouts ------------------------------------------------------------------------
+    def age(self, name: str, now: float) -> float:
+        """Seconds since the last valid ``name`` frame (inf if none yet)."""
+        last = self.last_valid.get(name)
+        return float("inf") if last is None else now - last
+
+    def stale(self, name: str, now: float) -> bool:
+        """True once ``name`` is older than its timeout; each new timeout is counted once."""
+        if self.age(name, now) > self.timeout[name]:
+            if name not in self._stale and name in self.last_valid:
+                self._stale.add(name)
+                self._count("timeouts", name)
+            return True
+        return False
+
+    # -- reporting ------------------------------------------------------------------------
+    @property
+    def e2e_errors(self) -> int:
+        e = self.errors
+        return e["bad_crc"] + e["repeated_counter"] + e["skipped_counter"] + e["out_of_order_counter"]
+
+    def summary(self) -> dict[str, Any]:
+        names = {}
+        for frame_id, count in sorted(self.frames.items()):
+            names[self._name_or_hex(frame_id)] = count
+        return {"frames": names, "errors": dict(self.errors), "e2e_errors": self.e2e_errors,
+                "errors_by_message": {k: dict(v) for k, v in self.errors_by_message.items()}}
+
+    def _count(self, kind: str, name: str | None, n: int = 1) -> None:
+        self.errors[kind] += n
+        if name is not None:
+            per = self.errors_by_message.setdefault(name, {})
+            per[kind] = per.get(kind, 0) + n
+
+    def _name_or_none(self, frame_id: int) -> str | None:
+        try:
+            return self.codec.name_of(frame_id)
+        except Exception:
+            return None
+
+    def _name_or_hex(self, frame_id: int) -> str:
+        return self._name_or_none(frame_id) or f"0x{frame_id:03X}"

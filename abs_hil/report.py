@@ -1,0 +1,34 @@
+"""Printing and writing results: the short table, JSON."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any, Mapping
+
+from abs_common.process import write_json  # noqa: F401  (re-exported for the commands)
+
+
+def _fmt(value: Any) -> str:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "—"
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, float):
+        return f"{value:.4g}" if abs(value) < 1e4 else f"{value:.0f}"
+    return str(value)
+
+
+def print_table(title: str, rows: Mapping[str, Any], *, units: Mapping[str, str] | None = None) -> None:
+    units = units or {}
+    width = max((len(k) for k in rows), default=10)
+    print(title)
+    for key, value in rows.items():
+        unit = units.get(key, "")
+        print(f"  {key:<{width}}  {_fmt(value)}{(' ' + unit) if unit else ''}")
+
+
+METRIC_UNITS = {
+    "slip_mae": "", "slip_mae_settled": "", "max_slip": "", "stop_time_s": "s", "stop_distance_m": "m",
+    "wheel_lock_s": "s", "longest_lock_s": "s", "wall_time_s": "s", "realtime_factor": "× real time",
+}

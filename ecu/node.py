@@ -1,0 +1,343 @@
+"""The ECU process shell: read → update → write around a controller, on a CAN bus.
+
+Two triggers:
+
+- ``frame``: a step on each new sensor frame (the lockstep clock, and the
+  lowest-latency real-time mode). A repeated sensor frame (same alive counter: the
+  plant asking again) is answered with the last command, without a new step.
+- ``timer``: time-triggered at dt on the ECU's own monotonic clock, as an ECU
+  task runs; each tick uses the newest valid sensor frame.
+
+Modes: ACTIVE while the reference speed is above the stop speed; PASSIVE (base
+braking) below it; DEGRADED while holding the last valid sensor values for a
+missing/invalid frame; FAILSAFE (base braking, a DTC) once sensor data are stale
+beyond the PlantSensors timeout, recovering after ``recovery_frames`` valid frames.
+An exception inside a step is caught here, logged with context, and answered with
+the safe command: the loop never dies silently.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import can
+
+from abs_common.codec import Codec, default_codec
+from abs_common.errors import CodecError
+from abs_common.frames import BASE_BRAKING, AbsMode, SensorReading, ValveCommand
+from abs_common.health import FrameStatus, ReceiveHealth
+from abs_common.loop import FixedRateLoop, LoopStats
+from abs_common.params import PAPER_DELAY, DelaySchedule, require_range
+
+from .base import Controller, ControllerInput
+
+log = logging.getLogger("abs_hil.ecu")
+
+# Fault flag bits and DTCs, as the DBC's EcuStatus2 comment and VAL_ table define them.
+FAULT_SENSOR_TIMEOUT = 1 << 0
+FAULT_SENSOR_E2E = 1 << 1
+FAULT_SENSOR_RANGE = 1 << 2
+FAULT_SLIP_TARGET_TIMEOUT = 1 << 3
+FAULT_SLIP_TARGET_E2E = 1 << 4
+FAULT_OVERRUN = 1 << 5
+FAULT_BUS_ERROR = 1 << 6
+FAULT_EXCEPTION = 1 << 7
+DTC_NONE, DTC_SENSOR_TIMEOUT, DTC_SENSOR_INVALID, DTC_SLIP_TARGET_TIMEOUT, DTC_LOOP_OVERRUN, \
+    DTC_INTERNAL_EXCEPTION, DTC_BUS_FAULT = range(7)
+
+TRIGGERS = ("frame", "timer")
+
+
+@dataclass(frozen=True, slots=True)
+class EcuConfig:
+    """dt: control step, s. trigger: "frame" or "timer". stop_speed: below this
+    reference speed (m/s) the ABS hands back to base braking. default_slip_target:
+    used until the bench's first SlipTarget frame. delay: the known T(t).
+    peer_timeout: seconds without a sensor frame before a missing plant is reported
+    (again every ``peer_timeout``). recovery_frames: valid frames needed to leave
+    FAILSAFE. busy_wait: timer trigger's spin before each deadline, s. lockstep:
+    the plant waits for each command, so wall-clock timeouts do not apply (the
+    frame trigger is implied); a missing plant is still reported.
+    """
+
+    dt: float = 1e-3
+    trigger: str = "frame"
+    stop_speed: float = 1.0
+    default_slip_target: float = 0.1
+    delay: DelaySchedule = PAPER_DELAY
+    peer_timeout: float = 2.0
+    recovery_frames: int = 10
+    busy_wait: float = 0.0
+    status_every: int = 10
+    lockstep: bool = False
+
+    def __post_init__(self) -> None:
+        require_range("dt", self.dt, 0.0, 0.02, low_open=True)
+        if self.trigger not in TRIGGERS:
+            from abs_common.errors import ConfigError
+
+            raise ConfigError("trigger", f"one of {', '.join(TRIGGERS)}", self.trigger)
+        require_range("stop_speed", self.stop_speed, 0.0, 50.0)
+        require_range("default_slip_target", self.default_slip_target, 0.0, 1.0, low_open=True)
+        require_range("peer_timeout", self.peer_timeout, 0.0, 3600.0, low_open=True)
+        require_range("busy_wait", self.busy_wait, 0.0, self.dt)
+        if self.lockstep and self.trigger != "frame":
+            from abs_common.errors import ConfigError
+
+            raise ConfigError("trigger", "frame (lockstep steps on each sensor frame)", self.trigger)
+
+
+class EcuNode:
+    """One ECU on one bus. ``run(stop)`` until ``stop`` is set; use as a context
+    manager so that leaving it, by any path, sends base braking and shuts the bus down.
+    """
+
+    def __init__(self, bus: can.BusABC, controller: Controller, config: EcuConfig = EcuConfig(), *,
+                 codec: Codec | None = None, clock: Callable[[], float] = time.monotonic,
+                 on_frame: Callable[[can.Message], None] | None = None) -> None:
+        self.bus = bus
+        self.controller = controller
+        self.config = config
+        self.codec = codec or default_codec()
+        self.clock = clock
+        self.on_frame = on_frame
+        self.health = ReceiveHealth(self.codec, ("PlantSensors", "SlipTarget"))
+        self.sensor_timeout = self.health.timeout["PlantSensors"]
+        self._sensors_id = self.codec.frame_id("PlantSensors")
+        self._slip_id = self.codec.frame_id("SlipTarget")
+        self._valve_message = self.codec.message("ValveCommand")
+        # State carried between steps.
+        self.mode = AbsMode.PASSIVE
+        self.slip_target = config.default_slip_target
+        self.last_reading: SensorReading | None = None
+        self.last_sensor_counter = 0
+        self.fresh = False
+        self.last_command: ValveCommand = BASE_BRAKING
+        self.counter = 0
+        self.steps = 0
+        self.fault_flags = 0
+        self.dtc = DTC_NONE
+        self.valid_run = 0
+        self.exceptions = 0
+        self.bus_errors = 0
+        self.frames_sent = 0
+        self.loop_stats: LoopStats | None = None
+        self.first_command_time: float | None = None
+        self.sensor_to_command: list[float] = []      # s, sensor frame received → command sent
+        self._sensor_rx_time = math.nan
+        self._last_sensor_seen = clock()
+        self._last_peer_report = clock()
+        self._closed = False
+
+    # -- context manager: safe state on every exit path --------------------------------
+    def __enter__(self) -> "EcuNode":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Send base braking once (FAILSAFE), then shut the bus down. Idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._send_command(BASE_BRAKING, self.last_sensor_counter)
+        except Exception:   # the bus may be gone: nothing more to do
+            log.debug("could not send the safe command on close", exc_info=True)
+        self.bus.shutdown()
+
+    # -- read ---------------------------------------------------------------------------
+    def handle(self, msg: can.Message, now: float) -> FrameStatus:
+        """Decode and check one received frame; keep what is fresh."""
+        if self.on_frame is not None:
+            self.on_frame(msg)
+        status, decoded = self.health.accept(msg, now)
+        if decoded is None or status not in (FrameStatus.FRESH, FrameStatus.REPEATED):
+            if status in (FrameStatus.BAD_CRC, FrameStatus.OUT_OF_ORDER, FrameStatus.OUT_OF_RANGE,
+                          FrameStatus.WRONG_LENGTH) and msg.arbitration_id == self._sensors_id:
+                self.fault_flags |= FAULT_SENSOR_RANGE if status is FrameStatus.OUT_OF_RANGE else FAULT_SENSOR_E2E
+                self.valid_run = 0
+            return status
+        if decoded.name == "PlantSensors":
+            self._last_sensor_seen = now
+            self.last_sensor_counter = decoded.counter
+            if status is FrameStatus.FRESH:
+                self.last_reading = self.codec.sensor_reading(decoded)
+                self.fresh = True
+                self.valid_run += 1
+                self._sensor_rx_time = now
+        elif decoded.name == "SlipTarget" and status is FrameStatus.FRESH:
+            value = decoded.values["slip_target"]
+            if value > 0.0:           # 0 is the start value: no hint yet
+                self.slip_target = value
+        return status
+
+    def drain(self, now: float) -> None:
+        """Handle every frame waiting on the bus (timer trigger)."""
+        recv = self.bus.recv
+        while True:
+            msg = recv(0.0)
+            if msg is None:
+                return
+            self.handle(msg, now)
+
+    # -- update -------------------------------------------------------------------------
+    def update(self, now: float) -> ValveCommand:
+        """One control step from the newest sensor values; never raises."""
+        cfg = self.config
+        stale = self.last_reading is None or (not cfg.lockstep and self.health.stale("PlantSensors", now))
+        try:
+            if stale:
+                if self.last_reading is not None and self.mode is not AbsMode.FAILSAFE:
+                    log.warning("sensor data stale for %.1f ms: FAILSAFE (base braking)",
+                                self.health.age("PlantSensors", now) * 1e3)
+                self.fault_flags |= FAULT_SENSOR_TIMEOUT
+                if self.last_reading is not None:
+                    self.dtc = DTC_SENSOR_TIMEOUT
+                    self.mode = AbsMode.FAILSAFE
+                self.valid_run = 0
+                command = BASE_BRAKING
+            elif self.mode is AbsMode.FAILSAFE and self.valid_run < cfg.recovery_frames:
+                command = BASE_BRAKING
+            else:
+                reading = self.last_reading
+                if reading.vehicle_speed < cfg.stop_speed:
+                    self.mode = AbsMode.PASSIVE
+                    command = ValveCommand(1.0, 0.0, AbsMode.PASSIVE)
+                else:
+                    mode = AbsMode.ACTIVE if self.fresh else AbsMode.DEGRADED
+                    out = self.controller.step(ControllerInput(reading.wheel_speed, reading.chamber_pressure,
+                                                               reading.vehicle_speed, self.slip_target), cfg.dt)
+                    self.mode = mode
+                    command = ValveCommand(out.inlet_duty, out.outlet_duty, mode) if out.mode is not mode else out
+                    self.steps += 1
+                if self.fresh:
+                    self.fault_flags &= ~(FAULT_SENSOR_TIMEOUT | FAULT_SENSOR_E2E | FAULT_SENSOR_RANGE)
+        except Exception:
+            self.exceptions += 1
+            self.fault_flags |= FAULT_EXCEPTION
+            self.dtc = DTC_INTERNAL_EXCEPTION
+            self.mode = AbsMode.FAILSAFE
+            log.exception("controller step failed (step %d, reading %r, slip target %.3f): FAILSAFE",
+                          self.steps, self.last_reading, self.slip_target)
+            command = BASE_BRAKING
+        self.fresh = False
+        return command
+
+    # -- write --------------------------------------------------------------------------
+    def write(self, command: ValveCommand, now: float) -> None:
+        """Send the valve command (answering the last sensor counter) and, every
+        ``status_every`` steps, the status frames."""
+        self._send_command(command, self.last_sensor_counter)
+        if self.first_command_time is None:
+            self.first_command_time = now
+        if self._sensor_rx_time == self._sensor_rx_time:          # not NaN
+            self.sensor_to_command.append(self.clock() - self._sensor_rx_time)
+            self._sensor_rx_time = math.nan
+        if self.frames_sent % self.config.status_every == 1:
+            self._send_status()
+
+    def _send_command(self, command: ValveCommand, echo: int) -> None:
+        data = self.codec.encode_valve_command(command, self.counter, echo)
+        self.counter = (self.counter + 1) & 0xF
+        self._send(self._valve_message.frame_id, data)
+        self.last_command = command
+        self.frames_sent += 1
+
+    def _send(self, frame_id: int, data: bytes) -> None:
+        try:
+            self.bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False))
+        except can.CanError as exc:
+            self.bus_errors += 1
+            self.fault_flags |= FAULT_BUS_ERROR
+            if self.bus_errors == 1 or self.bus_errors % 1000 == 0:
+                log.warning("send failed (%d so far): %s", self.bus_errors, exc)
+
+    def _send_status(self) -> None:
+        codec = self.codec
+        d = self.controller.diagnostics()
+        try:
+            s1 = codec.saturate("EcuStatus1", {"z1": d.z1, "z2": d.z2, "d1_estimate": d.d1_estimate,
+                                               "d2_estimate": d.d2_estimate})
+            overruns = self.loop_stats.overruns if self.loop_stats is not None else 0
+            s2 = codec.saturate("EcuStatus2", {
+                "theta_norm": d.theta_norm, "loop_overruns": overruns % 256, "fault_flags": self.fault_flags,
+                "dtc": self.dtc, "e2e_errors": min(self.health.e2e_errors, 255),
+                "unknown_frames": min(self.health.errors["unknown_id"] + self.health.errors["wrong_length"], 255)})
+            self._send(codec.frame_id("EcuStatus1"), codec.encode("EcuStatus1", s1))
+            self._send(codec.frame_id("EcuStatus2"), codec.encode("EcuStatus2", s2))
+        except CodecError:
+            log.exception("status frame not sent")
+
+    # -- loops --------------------------------------------------------------------------
+    def run(self, stop: threading.Event, *, max_steps: int | None = None) -> None:
+        """Run until ``stop`` is set (or ``max_steps`` steps)."""
+        if self.config.trigger == "frame":
+            self._run_frame_triggered(stop, max_steps)
+        else:
+            self._run_timer_triggered(stop, max_steps)
+
+    def _run_frame_triggered(self, stop: threading.Event, max_steps: int | None) -> None:
+        clock = self.clock
+        recv = self.bus.recv
+        sensors_id = self._sensors_id
+        while not stop.is_set() and (max_steps is None or self.steps < max_steps):
+            msg = recv(0.05)
+            now = clock()
+            if msg is None:
+                self._report_missing_peer(now)
+                if not self.config.lockstep and self.last_reading is not None \
+                        and self.health.stale("PlantSensors", now) and self.mode is not AbsMode.FAILSAFE:
+                    self.write(self.update(now), now)
+                continue
+            status = self.handle(msg, now)
+            if msg.arbitration_id != sensors_id:
+                continue
+            if status is FrameStatus.FRESH:
+                self.write(self.update(now), now)
+            elif status is FrameStatus.REPEATED:
+                self._send_command(self.last_command, self.last_sensor_counter)
+
+    def _run_timer_triggered(self, stop: threading.Event, max_steps: int | None) -> None:
+        loop = FixedRateLoop(self.config.dt, busy_wait=self.config.busy_wait, clock=self.clock, stop=stop,
+                             max_ticks=max_steps)
+        self.loop_stats = loop.stats
+        for tick in loop:
+            now = tick.now
+            self.drain(now)
+            if self.last_reading is None:
+                self._report_missing_peer(now)
+            else:
+                self.write(self.update(now), now)
+            tick.done()
+
+    def _report_missing_peer(self, now: float) -> None:
+        if now - self._last_sensor_seen > self.config.peer_timeout and \
+                now - self._last_peer_report > self.config.peer_timeout:
+            self._last_peer_report = now
+            log.warning("no PlantSensors frame for %.1f s: is the plant running on this bus?",
+                        now - self._last_sensor_seen)
+
+    # -- report -------------------------------------------------------------------------
+    def summary(self) -> dict[str, Any]:
+        stats = self.loop_stats
+        latencies = sorted(self.sensor_to_command)
+        return {
+            "steps": self.steps,
+            "mode": self.mode.name,
+            "dtc": self.dtc,
+            "fault_flags": self.fault_flags,
+            "exceptions": self.exceptions,
+            "bus_errors": self.bus_errors,
+            "frames_sent": self.frames_sent,
+            "missed_deadlines": stats.missed_deadlines if stats else 0,
+            "overruns": stats.overruns if stats else 0,
+            "sensor_to_command_p50_us": latencies[len(latencies) // 2] * 1e6 if latencies else None,
+            **self.health.summary(),
+        }

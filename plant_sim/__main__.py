@@ -1,0 +1,67 @@
+"""``python -m plant_sim SCENARIO`` (also ``abs-hil plant``): the emulated brake
+hydraulics and quarter car on a CAN bus.
+
+The bus comes from python-can's flags (-i/-c/-b …), its CAN_INTERFACE /
+CAN_CHANNEL environment and its config files. Stops at the end of the scenario
+or cleanly on SIGINT/SIGTERM, writing the trace and the summary.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Sequence
+
+from abs_common.bus import add_bus_arguments, bus_config_from_namespace, open_bus
+from abs_common.errors import AbsHilError
+from abs_common.process import add_common_arguments, setup_logging, stop_on_signals, write_json
+
+
+def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.ArgumentParser:
+    parser = parser or argparse.ArgumentParser(prog="python -m plant_sim", description=__doc__,
+                                               formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("scenario", help="a scenario TOML file, or the name of a shipped one (paper, …)")
+    add_bus_arguments(parser)
+    parser.add_argument("--dt", type=float, default=1e-3, help="plant step, s (default 0.001)")
+    parser.add_argument("--clock", choices=("lockstep", "realtime"), default="realtime",
+                        help="lockstep: advance only on the ECU's answer; realtime (default): own clock")
+    parser.add_argument("--peer-timeout", type=float, default=10.0,
+                        help="give up when the ECU has not answered for this long, s")
+    parser.add_argument("--busy-wait-us", type=float, default=0.0, help="realtime: spin before each deadline, µs")
+    parser.add_argument("--trace", metavar="FILE.npz", help="write the per-step trace (numpy .npz)")
+    add_common_arguments(parser)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None, args: argparse.Namespace | None = None) -> int:
+    args = args if args is not None else build_parser().parse_args(argv)
+    setup_logging(args.verbose, "plant")
+    from plant_sim.node import PeerMissing, PlantNode, PlantNodeConfig
+    from plant_sim.scenario import load_scenario
+
+    try:
+        scenario = load_scenario(args.scenario)
+        config = PlantNodeConfig(dt=args.dt, clock=args.clock, peer_timeout=args.peer_timeout,
+                                 busy_wait=args.busy_wait_us * 1e-6)
+        bus = open_bus(bus_config_from_namespace(args))
+    except AbsHilError as exc:
+        print(f"plant: {exc}", file=sys.stderr)
+        return 2
+    stop = stop_on_signals()
+    node = PlantNode(bus, scenario, config)
+    code = 0
+    try:
+        with node:
+            node.run(stop)
+    except PeerMissing as exc:
+        print(f"plant: {exc}", file=sys.stderr)
+        code = 3
+    finally:
+        if args.trace:
+            node.save_trace(args.trace)
+        write_json(args.summary, node.summary())
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

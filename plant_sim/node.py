@@ -1,0 +1,359 @@
+"""The plant process shell: the emulated hydraulic unit and wheel on a CAN bus.
+
+Each step publishes the bench's SlipTarget (cyclic and on change), PlantSensors
+and, every 10 ms, PlantTruth and PlantStatus; then it advances the plant by dt
+with the valve command it holds. Two clocks:
+
+- ``lockstep``: the plant advances step k only when the ValveCommand answering
+  PlantSensors k (``sensor_counter_echo``) has arrived; it re-sends the sensor
+  frame if none comes within ``resend_after`` and gives up after ``peer_timeout``.
+  A run is then deterministic at any speed and equals the offline sim.
+- ``realtime``: time-triggered at dt on the plant's own monotonic clock; it applies
+  the newest valid command, and a command stale beyond its timeout (3 cycles)
+  de-energises the solenoids: inlet open, outlet closed, as real hardware does.
+
+Both wait for the ECU's first command before the scenario starts, so the start
+order of the two processes does not matter.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from array import array
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import can
+import numpy as np
+
+from abs_common.codec import Codec, default_codec
+from abs_common.errors import CodecError, ConfigError
+from abs_common.frames import AbsMode, SensorReading, SlipTargetHint, ValveCommand
+from abs_common.health import FrameStatus, ReceiveHealth
+from abs_common.loop import FixedRateLoop, LoopStats
+from abs_common.params import require_range
+
+from .bench import HintSender
+from .model import Plant
+from .scenario import Scenario
+
+log = logging.getLogger("abs_hil.plant")
+
+CLOCKS = ("lockstep", "realtime")
+# De-energised solenoids: inlet normally open, outlet normally closed.
+DEENERGISED = ValveCommand(1.0, 0.0, AbsMode.FAILSAFE)
+MODE_WAITING, MODE_RUNNING, MODE_DEENERGISED, MODE_STOPPED = range(4)
+FAULT_COMMAND_TIMEOUT, FAULT_COMMAND_E2E, FAULT_SENSOR_SATURATED, FAULT_EXCEPTION = 1, 2, 4, 8
+
+TRACE_COLUMNS = ("time", "wheel_speed", "vehicle_speed", "chamber_pressure", "wheel_cylinder_pressure",
+                 "slip", "slip_target", "friction", "surface_code", "distance",
+                 "inlet_valve_duty", "outlet_valve_duty", "mode")
+
+
+class PeerMissing(RuntimeError):
+    """No ECU answered within the peer timeout."""
+
+
+@dataclass(frozen=True, slots=True)
+class PlantNodeConfig:
+    """dt: plant step, s. clock: lockstep or realtime. resend_after (lockstep): s
+    before a sensor frame is sent again. peer_timeout: s without any answer before
+    the run gives up (PeerMissing). busy_wait: realtime spin before each deadline, s.
+    """
+
+    dt: float = 1e-3
+    clock: str = "lockstep"
+    resend_after: float = 0.1
+    peer_timeout: float = 10.0
+    busy_wait: float = 0.0
+
+    def __post_init__(self) -> None:
+        require_range("dt", self.dt, 0.0, 0.02, low_open=True)
+        if self.clock not in CLOCKS:
+            raise ConfigError("clock", f"one of {', '.join(CLOCKS)}", self.clock)
+        require_range("resend_after", self.resend_after, 0.0, 60.0, low_open=True)
+        require_range("peer_timeout", self.peer_timeout, 0.0, 3600.0, low_open=True)
+        require_range("busy_wait", self.busy_wait, 0.0, self.dt)
+
+
+class PlantNode:
+    """One emulated plant on one bus; a context manager that shuts the bus down on exit."""
+
+    def __init__(self, bus: can.BusABC, scenario: Scenario, config: PlantNodeConfig = PlantNodeConfig(), *,
+                 codec: Codec | None = None, clock: Callable[[], float] = time.monotonic,
+                 plant: Plant | None = None) -> None:
+        self.bus = bus
+        self.scenario = scenario
+        self.config = config
+        self.codec = codec or default_codec()
+        self.clock = clock
+        self.plant = plant if plant is not None else Plant(scenario.plant)
+        self.health = ReceiveHealth(self.codec, ("ValveCommand",))
+        self.command_timeout = self.health.timeout["ValveCommand"]
+        self.hints = HintSender(self.codec.cycle_time("SlipTarget"))
+        ids = self.codec.frame_ids
+        self._ids = {name: ids[name] for name in ("PlantSensors", "SlipTarget", "PlantTruth", "PlantStatus")}
+        self._valve_id = ids["ValveCommand"]
+        self._truth_every = max(1, round(self.codec.cycle_time("PlantTruth") / config.dt))
+        lo_hi = [self.codec.signal_range("PlantSensors", s) for s in ("wheel_speed", "chamber_pressure",
+                                                                     "vehicle_speed")]
+        self._sensor_max = tuple(hi for _, hi in lo_hi)
+        self.mode = MODE_WAITING
+        self.fault_flags = 0
+        self.valve_timeouts = 0
+        self.resends = 0
+        self.stale_echoes = 0
+        self.bus_errors = 0
+        self.steps = 0
+        self.sensor_counter = 0
+        self._next_counter = 0
+        self.slip_counter = 0
+        self.command: ValveCommand = DEENERGISED
+        self.loop_stats: LoopStats | None = None
+        self.wall_time = math.nan
+        self.ended = "not started"
+        self._rows = {name: array("d") for name in TRACE_COLUMNS}
+        self._slip_target_seen = math.nan
+        self._closed = False
+
+    def __enter__(self) -> "PlantNode":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        if not self._closed:
+            self._closed = True
+            self.bus.shutdown()
+
+    # -- write --------------------------------------------------------------------------
+    def _send(self, name: str, data: bytes) -> None:
+        try:
+            self.bus.send(can.Message(arbitration_id=self._ids[name], data=data, is_extended_id=False))
+        except can.CanError as exc:
+            self.bus_errors += 1
+            if self.bus_errors == 1 or self.bus_errors % 1000 == 0:
+                log.warning("send failed (%d so far): %s", self.bus_errors, exc)
+
+    def publish(self, reading: SensorReading, step: int) -> None:
+        """SlipTarget (when due), PlantSensors with the next alive counter, and, every
+        10 ms of steps, PlantTruth and PlantStatus."""
+        plant = self.plant
+        surface = plant.surface
+        hint = SlipTargetHint(surface.slip_target, surface.code)
+        if self.hints.due(plant.time, hint):
+            self._send("SlipTarget", self.codec.encode_slip_target(hint, self.slip_counter))
+            self.slip_counter = (self.slip_counter + 1) & 0xF
+        self.sensor_counter = self._next_counter
+        self._next_counter = (self._next_counter + 1) & 0xF
+        self._send_sensors(reading)
+        if step % self._truth_every == 0:
+            self._send_truth()
+
+    def _send_sensors(self, reading: SensorReading) -> None:
+        w_max, p_max, v_max = self._sensor_max
+        if reading.wheel_speed > w_max or reading.chamber_pressure > p_max or reading.vehicle_speed > v_max:
+            self.fault_flags |= FAULT_SENSOR_SATURATED
+            reading = SensorReading(min(reading.wheel_speed, w_max), min(reading.chamber_pressure, p_max),
+                                    min(reading.vehicle_speed, v_max))
+        self._send("PlantSensors", self.codec.encode_sensor_reading(reading, self.sensor_counter))
+
+    def _send_truth(self) -> None:
+        codec = self.codec
+        truth = self.plant.truth()
+        values = codec.saturate("PlantTruth", {
+            "slip": truth.slip, "friction": truth.friction, "surface": truth.surface_code,
+            "wheel_cylinder_pressure": truth.wheel_cylinder_pressure, "vehicle_distance": truth.distance})
+        self._send("PlantTruth", codec.encode("PlantTruth", values))
+        status = codec.saturate("PlantStatus", {
+            "valve_timeouts": min(self.valve_timeouts, 255), "e2e_errors": min(self.health.e2e_errors, 255),
+            "unknown_frames": min(self.health.errors["unknown_id"] + self.health.errors["wrong_length"], 255),
+            "plant_mode": self.mode, "fault_flags": self.fault_flags})
+        self._send("PlantStatus", codec.encode("PlantStatus", status))
+
+    # -- read ---------------------------------------------------------------------------
+    def _take(self, msg: can.Message, now: float) -> tuple[ValveCommand, int] | None:
+        """A fresh, valid ValveCommand and its echo, or None (counted by the health monitor)."""
+        if msg.arbitration_id != self._valve_id:
+            self.health.accept(msg, now)
+            return None
+        status, decoded = self.health.accept(msg, now)
+        if status is not FrameStatus.FRESH:
+            if status in (FrameStatus.BAD_CRC, FrameStatus.OUT_OF_ORDER, FrameStatus.OUT_OF_RANGE):
+                self.fault_flags |= FAULT_COMMAND_E2E
+            return None
+        try:
+            return self.codec.valve_command(decoded), int(decoded.values["sensor_counter_echo"])
+        except CodecError:
+            return None
+
+    # -- record -------------------------------------------------------------------------
+    def _record(self, reading: SensorReading, command: ValveCommand) -> None:
+        truth = self.plant.truth()
+        rows = self._rows
+        for name, value in (("time", truth.time), ("wheel_speed", reading.wheel_speed),
+                            ("vehicle_speed", truth.vehicle_speed), ("chamber_pressure", reading.chamber_pressure),
+                            ("wheel_cylinder_pressure", truth.wheel_cylinder_pressure), ("slip", truth.slip),
+                            ("slip_target", self.plant.surface.slip_target), ("friction", truth.friction),
+                            ("surface_code", truth.surface_code), ("distance", truth.distance),
+                            ("inlet_valve_duty", command.inlet_duty), ("outlet_valve_duty", command.outlet_duty),
+                            ("mode", int(command.mode))):
+            rows[name].append(value)
+
+    def trace(self) -> dict[str, np.ndarray]:
+        """Per-step samples (the same columns as the offline sim's plant side)."""
+        return {name: np.frombuffer(values, dtype=float).copy() for name, values in self._rows.items()}
+
+    def save_trace(self, path: str | Path) -> None:
+        truth = self.plant.truth()
+        np.savez(path, **self.trace(), final=np.array([truth.time, truth.distance, truth.vehicle_speed]),
+                 dt=np.array(self.config.dt), stop_speed=np.array(self.scenario.stop_speed),
+                 surface_changes=np.array(self.scenario.surface_change_times))
+
+    # -- loops --------------------------------------------------------------------------
+    def _finished(self, step: int, max_steps: int) -> bool:
+        if self.plant.truth().vehicle_speed < self.scenario.stop_speed:
+            self.ended = "vehicle below stop speed"
+            return True
+        if step >= max_steps:
+            self.ended = "duration reached"
+            return True
+        return False
+
+    def run(self, stop: threading.Event) -> None:
+        """Run the scenario to its end (or until ``stop``).
+
+        Raises:
+            PeerMissing: no ECU answered within ``peer_timeout``.
+        """
+        started = self.clock()
+        try:
+            if self.config.clock == "lockstep":
+                self._run_lockstep(stop)
+            else:
+                self._run_realtime(stop)
+        finally:
+            self.wall_time = self.clock() - started
+            self.mode = MODE_STOPPED
+
+    def _await_command(self, echo: int, reading: SensorReading, stop: threading.Event) -> ValveCommand | None:
+        """Lockstep: wait for the command answering sensor counter ``echo``."""
+        clock, recv = self.clock, self.bus.recv
+        cfg = self.config
+        sent = clock()
+        first = sent
+        while not stop.is_set():
+            msg = recv(cfg.resend_after / 4)
+            now = clock()
+            if msg is not None:
+                taken = self._take(msg, now)
+                if taken is not None:
+                    command, got_echo = taken
+                    if got_echo == echo:
+                        return command
+                    self.stale_echoes += 1
+                continue
+            if now - first > cfg.peer_timeout:
+                raise PeerMissing(f"no ValveCommand answered PlantSensors {echo} within "
+                                  f"{cfg.peer_timeout:g} s: is the ECU running on this bus?")
+            if now - sent > cfg.resend_after:
+                self.resends += 1
+                if self.steps == 0 and self.resends % 20 == 1:
+                    log.info("waiting for the ECU (%.1f s)", now - first)
+                self._send_sensors(reading)
+                sent = now
+        return None
+
+    def _run_lockstep(self, stop: threading.Event) -> None:
+        cfg = self.config
+        plant = self.plant
+        max_steps = int(math.floor(self.scenario.duration / cfg.dt + 1e-9))
+        reading = plant.reading()
+        step = 0
+        while not stop.is_set() and not self._finished(step, max_steps):
+            self.publish(reading, step)
+            command = self._await_command(self.sensor_counter, reading, stop)
+            if command is None:
+                self.ended = "stopped"
+                break
+            self.mode = MODE_RUNNING
+            self.command = command
+            self._record(reading, command)
+            reading = plant.step(command, cfg.dt)
+            step += 1
+            self.steps = step
+
+    def _run_realtime(self, stop: threading.Event) -> None:
+        cfg = self.config
+        plant = self.plant
+        max_steps = int(math.floor(self.scenario.duration / cfg.dt + 1e-9))
+        reading = plant.reading()
+        # Wait for the ECU before the scenario's clock starts.
+        self.publish(reading, 0)
+        first = self._await_command(self.sensor_counter, reading, stop)
+        if first is None:
+            self.ended = "stopped"
+            return
+        self.command = first
+        self.mode = MODE_RUNNING
+        last_command_time = self.clock()
+        recv = self.bus.recv
+        loop = FixedRateLoop(cfg.dt, busy_wait=cfg.busy_wait, clock=self.clock, stop=stop)
+        self.loop_stats = loop.stats
+        step = 0
+        for tick in loop:
+            now = tick.now
+            while True:
+                msg = recv(0.0)
+                if msg is None:
+                    break
+                taken = self._take(msg, now)
+                if taken is not None:
+                    self.command = taken[0]
+                    last_command_time = now
+            if now - last_command_time > self.command_timeout:
+                if self.mode != MODE_DEENERGISED:
+                    self.valve_timeouts += 1
+                    self.fault_flags |= FAULT_COMMAND_TIMEOUT
+                    log.warning("valve command stale for %.1f ms: solenoids de-energised",
+                                (now - last_command_time) * 1e3)
+                self.mode = MODE_DEENERGISED
+                command = DEENERGISED
+            else:
+                if self.mode == MODE_DEENERGISED:
+                    self.fault_flags &= ~FAULT_COMMAND_TIMEOUT
+                self.mode = MODE_RUNNING
+                command = self.command
+            if self._finished(step, max_steps):
+                tick.done()
+                break
+            self.publish(reading, step)
+            self._record(reading, command)
+            reading = plant.step(command, cfg.dt)
+            step += 1
+            self.steps = step
+            tick.done()
+
+    # -- report -------------------------------------------------------------------------
+    def summary(self) -> dict[str, Any]:
+        stats = self.loop_stats
+        truth = self.plant.truth()
+        return {
+            "steps": self.steps,
+            "ended": self.ended,
+            "clock": self.config.clock,
+            "wall_time_s": self.wall_time,
+            "sim_time_s": truth.time,
+            "valve_timeouts": self.valve_timeouts,
+            "resends": self.resends,
+            "stale_echoes": self.stale_echoes,
+            "bus_errors": self.bus_errors,
+            "missed_deadlines": stats.missed_deadlines if stats else 0,
+            "overruns": stats.overruns if stats else 0,
+            **self.health.summary(),
+        }
