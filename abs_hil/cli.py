@@ -65,7 +65,82 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     return 0
 
 
-COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [_add_sim]
+def _add_run(sub: argparse._SubParsersAction) -> None:
+    from abs_common.bus import add_bus_arguments
+
+    p = sub.add_parser("run", help="run a scenario with the ECU and the plant as processes on a CAN bus",
+                       description="Run a scenario on the rig: the ECU and the plant as two processes on one "
+                                   "CAN bus (vcan0 if up, else a loopback python-can-remote bus, else "
+                                   "python-can's in-process virtual bus), every frame logged.")
+    p.add_argument("scenario", help="a scenario TOML file, or the name of a shipped one (paper, …)")
+    add_bus_arguments(p)
+    p.add_argument("--transport", choices=("socketcan", "remote", "virtual"),
+                   help="force the embedded transport (default: the first that works)")
+    p.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep",
+                   help="lockstep (default): deterministic, equals abs-hil sim --quantise; realtime: "
+                        "both sides on their own clocks")
+    p.add_argument("--trigger", choices=("frame", "timer"), default="frame", help="ECU trigger in realtime")
+    p.add_argument("--dt", type=float, default=1e-3, help="control step, s (default 0.001)")
+    p.add_argument("--controller", default="ndo", help="controller (default ndo)")
+    p.add_argument("--gains", default="tuned", help="NDO gain preset: tuned (default) or paper")
+    p.add_argument("--json", metavar="FILE", help="write metrics and bus statistics as JSON")
+    p.add_argument("--log", metavar="FILE", help="log every frame (.blf, .asc, .log by extension; default "
+                                                 "abs-hil-run.blf in a temporary folder)")
+    p.add_argument("--plot", metavar="FILE", help="plot the run from the log, decoded with the DBC")
+    p.set_defaults(func=_cmd_run)
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    import tempfile
+    from pathlib import Path
+
+    from abs_common.bus import bus_config_from_namespace
+
+    from .report import METRIC_UNITS, print_table, write_json
+    from .rig import open_transport, run_on_bus
+
+    explicit = bus_config_from_namespace(args)
+    with tempfile.TemporaryDirectory(prefix="abs-hil-log-") as tmp:
+        log_path = Path(args.log) if args.log else Path(tmp) / "abs-hil-run.blf"
+        with open_transport(explicit, prefer=args.transport) as transport:
+            print(f"abs-hil run: transport {transport.kind}: {transport.description}; clock {args.clock}",
+                  flush=True)
+            result = run_on_bus(args.scenario, transport=transport, clock=args.clock, dt=args.dt,
+                                controller=args.controller, gains=args.gains, trigger=args.trigger,
+                                log_path=log_path)
+        summary = result.as_dict()
+        rows = {k: summary[k] for k in ("slip_mae", "slip_mae_settled", "max_slip", "stop_time_s",
+                                         "stop_distance_m", "wheel_lock_s", "vehicle_stopped", "steps",
+                                         "wall_time_s", "realtime_factor", "e2e_errors", "deadline_misses",
+                                         "bus_load_percent")}
+        print_table(f"abs-hil run: {result.metrics.steps} steps", rows,
+                    units={**METRIC_UNITS, "bus_load_percent": f"% of {transport.bitrate / 1e3:g} kbit/s"})
+        print("  frames            " + ", ".join(f"{k} {v}" for k, v in summary["frames"].items()))
+        if args.log:
+            print(f"  log               {log_path}")
+        if args.json:
+            write_json(args.json, {"scenario": args.scenario, "controller": args.controller, "dt": args.dt,
+                                   **summary})
+        if args.plot:
+            from .logplot import plot_log
+
+            plot_log(log_path, args.plot, title=f"{args.scenario} on {transport.kind} ({args.clock})")
+    return 0
+
+
+def _add_nodes(sub: argparse._SubParsersAction) -> None:
+    import ecu.__main__ as ecu_main
+    import plant_sim.__main__ as plant_main
+
+    p = sub.add_parser("ecu", help="the ECU process alone (python -m ecu)", description=ecu_main.__doc__)
+    ecu_main.build_parser(p)
+    p.set_defaults(func=lambda args: ecu_main.main(args=args))
+    p = sub.add_parser("plant", help="the plant process alone (python -m plant_sim)", description=plant_main.__doc__)
+    plant_main.build_parser(p)
+    p.set_defaults(func=lambda args: plant_main.main(args=args))
+
+
+COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [_add_sim, _add_run, _add_nodes]
 
 
 def build_parser() -> argparse.ArgumentParser:
