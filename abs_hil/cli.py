@@ -124,7 +124,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
         if args.plot:
             from .logplot import plot_log
 
-            plot_log(log_path, args.plot, title=f"{args.scenario} on {transport.kind} ({args.clock})")
+            from plant_sim.scenario import load_scenario
+
+            plot_log(log_path, args.plot, title=f"{args.scenario} on {transport.kind} ({args.clock}), "
+                                                f"slip MAE {result.metrics.slip_mae:.4f}",
+                     dt=args.dt if args.clock == "lockstep" else None,
+                     surface_changes=load_scenario(args.scenario).surface_change_times)
     return 0
 
 
