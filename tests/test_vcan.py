@@ -1,0 +1,92 @@
+"""Real SocketCAN: the ECU and the plant as separate OS processes on vcan0 through
+python-can's socketcan interface, with can-utils as the independent peer.
+
+These run where vcan0 is up: inside the CI guest (tools/vcan-guest), or on a
+machine where ``ip link add dev vcan0 type vcan && ip link set up vcan0`` was done.
+"""
+
+from __future__ import annotations
+
+import shutil
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import can
+import pytest
+
+from abs_common.bus import vcan_ready
+from abs_common.codec import default_codec
+from abs_hil.rig import open_transport, run_on_bus
+
+from test_rig import METRIC_KEYS, SHORT, offline_quantised
+
+pytestmark = [
+    pytest.mark.vcan,
+    pytest.mark.skipif(not vcan_ready("vcan0"), reason="no SocketCAN vcan0 here (runs inside the CI guest)"),
+]
+
+
+def _tool(name: str) -> str:
+    path = shutil.which(name)
+    if path is None:
+        pytest.skip(f"{name} not found: apt-get install can-utils")
+    return path
+
+
+def test_paper_scenario_in_lockstep_on_vcan_equals_offline():
+    with open_transport(prefer="socketcan") as transport:
+        assert transport.kind == "socketcan"
+        result = run_on_bus("paper", transport=transport, clock="lockstep")
+    offline = offline_quantised("paper")
+    for key in METRIC_KEYS + ("stop_distance_m",):
+        assert result.metrics.as_dict()[key] == offline.metrics.as_dict()[key], key
+    assert result.metrics.vehicle_stopped and result.metrics.wheel_lock_s == 0.0
+
+
+def test_candump_capture_decodes_with_the_dbc(tmp_path):
+    """can-utils' candump records the run; python-can reads its -L log; cantools decodes it."""
+    capture = tmp_path / "candump.log"
+    with open(capture, "w") as out:
+        dump = subprocess.Popen([_tool("candump"), "-L", "vcan0"], stdout=out)
+    try:
+        time.sleep(0.3)
+        with open_transport(prefer="socketcan") as transport:
+            result = run_on_bus(SHORT, transport=transport, clock="lockstep")
+        time.sleep(0.3)
+    finally:
+        dump.send_signal(signal.SIGINT)
+        dump.wait(10)
+    db = default_codec().database
+    counts: dict[str, int] = {}
+    sensors = []
+    with can.LogReader(str(capture)) as reader:
+        for msg in reader:
+            message = db.get_message_by_frame_id(msg.arbitration_id)
+            values = message.decode(msg.data)
+            counts[message.name] = counts.get(message.name, 0) + 1
+            if message.name == "PlantSensors":
+                sensors.append(values["wheel_speed"])
+    assert counts["PlantSensors"] == result.frames["PlantSensors"]
+    assert counts["ValveCommand"] == result.frames["ValveCommand"]
+    steps = result.metrics.steps
+    assert sensors[:steps] == pytest.approx(result.trace["wheel_speed"].tolist(), abs=0.0051)
+
+
+def test_cangen_flood_is_counted_and_ignored(tmp_path):
+    """Random extended-ID frames flood vcan0 during a lockstep run: the ECU keeps its
+    loop, counts what it does not know, and the result is still exactly offline's."""
+    flood = subprocess.Popen([_tool("cangen"), "vcan0", "-e", "-I", "r", "-L", "r", "-D", "r", "-g", "0.5"],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        with open_transport(prefer="socketcan") as transport:
+            result = run_on_bus(SHORT, transport=transport, clock="lockstep")
+    finally:
+        flood.terminate()
+        flood.wait(10)
+    offline = offline_quantised(SHORT)
+    for key in METRIC_KEYS:
+        assert result.metrics.as_dict()[key] == offline.metrics.as_dict()[key], key
+    assert result.ecu["errors"]["unknown_id"] > 100
+    assert result.plant["errors"]["unknown_id"] > 100
