@@ -200,10 +200,14 @@ def _metrics_from_trace(path: Path, wall: float) -> tuple[StopMetrics, dict[str,
 
 def run_on_bus(scenario: str, *, transport: Transport, clock: str = "lockstep", dt: float = 1e-3,
                controller: str = "ndo", gains: str = "tuned", trigger: str = "frame",
-               log_path: str | Path | None = None, timeout: float = 600.0,
+               log_path: str | Path | None = None, timeout: float = 1800.0, peer_timeout: float = 120.0,
                ecu_extra: Sequence[str] = (), plant_extra: Sequence[str] = ()) -> RigResult:
     """Run ``scenario`` with the ECU and the plant on ``transport``; returns the metrics
     (from the plant's per-step trace) and the bus statistics.
+
+    ``peer_timeout``: how long the plant waits for an ECU answer before giving up; a
+    lockstep run has no real-time requirement, so it is long (an emulated CI guest
+    on a loaded machine can take tens of ms a step).
 
     Raises:
         BusFault: a process failed to start or the run did not finish in ``timeout``.
@@ -220,7 +224,8 @@ def run_on_bus(scenario: str, *, transport: Transport, clock: str = "lockstep", 
                     "--delay-mean", repr(delay.mean), "--delay-amplitude", repr(delay.amplitude),
                     "--delay-frequency", repr(delay.frequency), "--summary", str(work / "ecu.json"), *ecu_extra]
         plant_args = [scenario_path, *transport.args, "--clock", clock, "--dt", repr(dt),
-                      "--trace", str(work / "trace.npz"), "--summary", str(work / "plant.json"), *plant_extra]
+                      "--trace", str(work / "trace.npz"), "--summary", str(work / "plant.json"),
+                      "--peer-timeout", repr(peer_timeout), *plant_extra]
         counter = FrameCounter()
         listeners: list[can.Listener] = [counter]
         writer = can.Logger(str(log_path)) if log_path else None
@@ -300,7 +305,7 @@ def _run_in_process(ecu_args: list[str], plant_args: list[str], transport: Trans
     ecu_node = EcuNode(open_bus(bus_config_from_namespace(ecu_ns)),
                        make_controller(ecu_ns.controller, gains=ecu_ns.gains, delay=delay), ecu_cfg)
     plant_node = PlantNode(open_bus(bus_config_from_namespace(plant_ns)), load_scenario(plant_ns.scenario),
-                           PlantNodeConfig(dt=plant_ns.dt, clock=plant_ns.clock))
+                           PlantNodeConfig(dt=plant_ns.dt, clock=plant_ns.clock, peer_timeout=plant_ns.peer_timeout))
     stop = threading.Event()
     ecu_thread = threading.Thread(target=lambda: ecu_node.run(stop), name="ecu", daemon=True)
     ecu_thread.start()
