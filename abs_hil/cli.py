@@ -145,7 +145,13 @@ def _add_nodes(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=lambda args: plant_main.main(args=args))
 
 
-COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [_add_sim, _add_run, _add_nodes]
+def _add_timing(sub: argparse._SubParsersAction) -> None:
+    from . import timing
+
+    timing.add_parser(sub)
+
+
+COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [_add_sim, _add_run, _add_nodes, _add_timing]
 
 
 def build_parser() -> argparse.ArgumentParser:

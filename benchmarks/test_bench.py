@@ -1,0 +1,162 @@
+"""pytest-benchmark figures for the hot path and the offline run (no timed asserts).
+
+    pytest benchmarks --benchmark-enable [--benchmark-json FILE]
+"""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+from abs_common.codec import Codec
+from abs_common.frames import AbsMode, SensorReading, SlipTargetHint, ValveCommand
+from ecu.base import ControllerInput
+from ecu.node import EcuConfig, EcuNode
+from ecu.registry import make_controller
+from plant_sim.model import Plant
+from plant_sim.scenario import load_scenario
+
+DT = 1e-3
+CODECS = {"fast": Codec(fast=True), "cantools": Codec(fast=False)}
+SAMPLES = {
+    "PlantSensors": SensorReading(123.45, 7.5e6, 33.3),
+    "ValveCommand": ValveCommand(0.25, 0.6, AbsMode.ACTIVE),
+    "SlipTarget": SlipTargetHint(0.16, 3),
+}
+
+
+def _encode(codec: Codec, name: str):
+    value = SAMPLES[name]
+    if name == "PlantSensors":
+        return lambda: codec.encode_sensor_reading(value, 5)
+    if name == "ValveCommand":
+        return lambda: codec.encode_valve_command(value, 5, 5)
+    return lambda: codec.encode_slip_target(value, 5)
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    return load_scenario("paper")
+
+
+def test_controller_step(bench, scenario):
+    controller = make_controller("ndo", delay=scenario.plant.delay)
+    r = Plant(scenario.plant).reading()
+    measurement = ControllerInput(r.wheel_speed, r.chamber_pressure, r.vehicle_speed, 0.12)
+    bench(controller.step, measurement, DT)
+
+
+def test_plant_step_1ms(bench, scenario):
+    plant = Plant(scenario.plant)
+    commands = (ValveCommand(0.2, 0.5), ValveCommand(1.0, 0.0), ValveCommand(0.0, 0.8))
+    state = {"i": 0}
+
+    def step():
+        state["i"] += 1
+        plant.step(commands[state["i"] % 3], DT)
+
+    # 3000 steps: 3 s of the stop, while the vehicle is still moving.
+    bench.pedantic(step, rounds=3000, iterations=1, warmup_rounds=10)
+
+
+@pytest.mark.parametrize("name", list(SAMPLES))
+@pytest.mark.parametrize("path", list(CODECS))
+def test_encode(bench, path, name):
+    bench(_encode(CODECS[path], name))
+
+
+@pytest.mark.parametrize("name", list(SAMPLES))
+@pytest.mark.parametrize("path", list(CODECS))
+def test_decode(bench, path, name):
+    codec = CODECS[path]
+    payload = _encode(codec, name)()
+    frame_id = codec.frame_id(name)
+    bench(codec.decode, frame_id, payload)
+
+
+class _NullBus:
+    """A bus double: ``recv`` hands out the queued frames, ``send`` keeps nothing."""
+
+    def __init__(self) -> None:
+        self.queue: list = []
+        self.sent = 0
+
+    def recv(self, timeout=None):
+        return self.queue.pop() if self.queue else None
+
+    def send(self, msg, timeout=None) -> None:
+        self.sent += 1
+
+    def shutdown(self) -> None:
+        pass
+
+
+def _sensor_frames(codec: Codec, reading: SensorReading) -> list:
+    return [codec.can_message("PlantSensors", codec.encode_sensor_reading(reading, c)) for c in range(16)]
+
+
+def _tick_setup(bus, scenario):
+    codec = CODECS["fast"]
+    node = EcuNode(bus, make_controller("ndo", delay=scenario.plant.delay), EcuConfig(dt=DT, trigger="timer"),
+                   codec=codec)
+    return node, _sensor_frames(codec, Plant(scenario.plant).reading())
+
+
+def test_ecu_tick_null_bus(bench, scenario):
+    """One timer tick: drain one PlantSensors frame (decode, E2E, health), the
+    controller step, encode and send ValveCommand (and the status frames every 10th)."""
+    bus = _NullBus()
+    node, frames = _tick_setup(bus, scenario)
+    state = {"i": 0}
+    clock = time.monotonic
+
+    def tick():
+        state["i"] += 1
+        bus.queue.append(frames[state["i"] & 0xF])
+        now = clock()
+        node.drain(now)
+        node.write(node.update(now), now)
+
+    bench(tick)
+
+
+def test_ecu_tick_virtual_bus(bench, scenario):
+    """The same tick on python-can's virtual bus (the frame is sent by a peer bus
+    in the same thread, so the send's cost is in the figure)."""
+    import uuid
+
+    import can
+
+    channel = f"bench-{uuid.uuid4().hex[:8]}"
+    peer = can.Bus(interface="virtual", channel=channel)
+    ecu_bus = can.Bus(interface="virtual", channel=channel)
+    node, frames = _tick_setup(ecu_bus, scenario)
+    state = {"i": 0}
+    clock = time.monotonic
+
+    def tick():
+        state["i"] += 1
+        peer.send(frames[state["i"] & 0xF])
+        now = clock()
+        node.drain(now)
+        node.write(node.update(now), now)
+        while peer.recv(0.0) is not None:     # keep the peer's queue empty
+            pass
+
+    try:
+        bench(tick)
+    finally:
+        peer.shutdown()
+        ecu_bus.shutdown()
+
+
+def test_offline_paper_scenario(bench, scenario):
+    from abs_hil.sim import run_offline
+
+    def run():
+        return run_offline(scenario, make_controller("ndo", delay=scenario.plant.delay), DT)
+
+    result = bench.pedantic(run, rounds=3, iterations=1)
+    bench.extra_info["steps"] = int(result.metrics.steps)
+    bench.extra_info["realtime_factor"] = float(result.metrics.realtime_factor)
