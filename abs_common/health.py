@@ -44,6 +44,10 @@ class ReceiveHealth:
         self.receives = frozenset(receives)
         self.max_delta = max_delta
         self.timeout = {name: timeout_cycles * codec.cycle_time(name) for name in self.receives}
+        # A frame exactly ``timeout`` after the last valid one (timeout_cycles − 1 frames lost) is
+        # on time: compare with a margin of a millionth of the timeout, so that a simulated
+        # clock's rounding (0.004 − 0.001 > 0.003) cannot decide it.
+        self._limit = {name: timeout * (1.0 + 1e-6) for name, timeout in self.timeout.items()}
         self.frames: dict[int, int] = {}                 # every frame seen, by arbitration ID
         self.errors: dict[str, int] = {kind: 0 for kind in ERROR_KINDS}
         self.errors_by_message: dict[str, dict[str, int]] = {}
@@ -102,8 +106,9 @@ class ReceiveHealth:
         return float("inf") if last is None else now - last
 
     def stale(self, name: str, now: float) -> bool:
-        """True once ``name`` is older than its timeout; each new timeout is counted once."""
-        if self.age(name, now) > self.timeout[name]:
+        """True once ``name`` is older than its timeout (or was never received); each new
+        timeout of a message received before is counted once."""
+        if self.age(name, now) > self._limit[name]:
             if name not in self._stale and name in self.last_valid:
                 self._stale.add(name)
                 self._count("timeouts", name)

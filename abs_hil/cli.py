@@ -151,7 +151,14 @@ def _add_timing(sub: argparse._SubParsersAction) -> None:
     timing.add_parser(sub)
 
 
-COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [_add_sim, _add_run, _add_nodes, _add_timing]
+def _add_faults(sub: argparse._SubParsersAction) -> None:
+    from . import faults
+
+    faults.add_parser(sub)
+
+
+COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [_add_sim, _add_run, _add_nodes, _add_timing,
+                                                                _add_faults]
 
 
 def build_parser() -> argparse.ArgumentParser:

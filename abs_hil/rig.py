@@ -100,7 +100,8 @@ def open_transport(explicit: dict[str, Any] | None = None, *, prefer: str | None
                 return
         if prefer == "remote":
             raise BusFault("python-can-remote server did not start")
-    channel = f"abs-hil-{uuid.uuid4().hex[:8]}"
+    # A name that ends in letters: python-can's BLF writer reads a trailing number as a channel index.
+    channel = f"abs-hil-{uuid.uuid4().hex[:8]}-bus"
     yield Transport("virtual", "python-can virtual bus, both loops in this process",
                     {"interface": "virtual", "channel": channel}, [], in_process=True)
 

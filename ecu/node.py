@@ -51,6 +51,9 @@ DTC_NONE, DTC_SENSOR_TIMEOUT, DTC_SENSOR_INVALID, DTC_SLIP_TARGET_TIMEOUT, DTC_L
     DTC_INTERNAL_EXCEPTION, DTC_BUS_FAULT = range(7)
 
 TRIGGERS = ("frame", "timer")
+# A sensor frame that arrived but cannot be used: the frame trigger answers it with a DEGRADED step.
+_INVALID = frozenset({FrameStatus.BAD_CRC, FrameStatus.OUT_OF_ORDER, FrameStatus.OUT_OF_RANGE,
+                      FrameStatus.WRONG_LENGTH})
 
 
 @dataclass(frozen=True, slots=True)
@@ -124,12 +127,15 @@ class EcuNode:
         self.dtc = DTC_NONE
         self.valid_run = 0
         self.exceptions = 0
+        self.foreign_commands = 0      # ValveCommand frames with this ECU's ID that it did not send
         self.bus_errors = 0
         self.frames_sent = 0
         self.loop_stats: LoopStats | None = None
         self.first_command_time: float | None = None
         self.sensor_to_command: list[float] = []      # s, sensor frame received → command sent
         self._sensor_rx_time = math.nan
+        self._last_step_time = -math.inf
+        self.slip_target_timeout = self.health.timeout["SlipTarget"]
         self._last_sensor_seen = clock()
         self._last_peer_report = clock()
         self._closed = False
@@ -154,29 +160,99 @@ class EcuNode:
 
     # -- read ---------------------------------------------------------------------------
     def handle(self, msg: can.Message, now: float) -> FrameStatus:
-        """Decode and check one received frame; keep what is fresh."""
+        """Decode and check one received frame; keep what is fresh. Never raises for a frame.
+
+        A PlantSensors frame that arrives fresh after a gap longer than its timeout
+        (outside lockstep) enters FAILSAFE at once, even if the loop did not wake in
+        the gap: the data were stale in between, so recovery needs a run of valid frames.
+        """
         if self.on_frame is not None:
-            self.on_frame(msg)
+            try:
+                self.on_frame(msg)
+            except Exception:   # a failing logger must not stop the ECU
+                self._count_exception("frame logger", msg)
+        skipped_before = self.health.errors["skipped_counter"]
+        was_stale = msg.arbitration_id == self._sensors_id and not self.config.lockstep \
+            and self.last_reading is not None and self.health.stale("PlantSensors", now)   # counts the timeout
+        gap = self.health.age("PlantSensors", now)
         status, decoded = self.health.accept(msg, now)
+        if msg.arbitration_id == self._valve_message.frame_id and not msg.is_error_frame:
+            # Another node sends this ECU's ID: a rogue or misconfigured sender (or a second ECU).
+            self.foreign_commands += 1
+            self.fault_flags |= FAULT_BUS_ERROR
+            if self.dtc != DTC_BUS_FAULT:
+                self.dtc = DTC_BUS_FAULT
+                log.error("a ValveCommand frame this ECU did not send: another node uses its ID %#x",
+                          msg.arbitration_id)
+            return status
         if decoded is None or status not in (FrameStatus.FRESH, FrameStatus.REPEATED):
             if status in (FrameStatus.BAD_CRC, FrameStatus.OUT_OF_ORDER, FrameStatus.OUT_OF_RANGE,
-                          FrameStatus.WRONG_LENGTH) and msg.arbitration_id == self._sensors_id:
-                self.fault_flags |= FAULT_SENSOR_RANGE if status is FrameStatus.OUT_OF_RANGE else FAULT_SENSOR_E2E
-                self.valid_run = 0
+                          FrameStatus.WRONG_LENGTH):
+                if msg.arbitration_id == self._sensors_id:
+                    self.fault_flags |= FAULT_SENSOR_RANGE if status is FrameStatus.OUT_OF_RANGE else FAULT_SENSOR_E2E
+                    self.dtc = DTC_SENSOR_INVALID
+                    self.valid_run = 0
+                elif msg.arbitration_id == self._slip_id:
+                    self.fault_flags |= FAULT_SLIP_TARGET_E2E
             return status
         if decoded.name == "PlantSensors":
             self._last_sensor_seen = now
             self.last_sensor_counter = decoded.counter
             if status is FrameStatus.FRESH:
+                if was_stale:
+                    self._enter_failsafe(gap)
+                if self.health.errors["skipped_counter"] != skipped_before:
+                    self.fault_flags |= FAULT_SENSOR_E2E     # frames were lost: flagged, the data are fresh
                 self.last_reading = self.codec.sensor_reading(decoded)
                 self.fresh = True
                 self.valid_run += 1
                 self._sensor_rx_time = now
         elif decoded.name == "SlipTarget" and status is FrameStatus.FRESH:
+            self.fault_flags &= ~(FAULT_SLIP_TARGET_TIMEOUT | FAULT_SLIP_TARGET_E2E)
             value = decoded.values["slip_target"]
             if value > 0.0:           # 0 is the start value: no hint yet
                 self.slip_target = value
         return status
+
+    def poll(self, msg: can.Message, now: float) -> None:
+        """The frame trigger's reaction to one received frame: a step on a fresh sensor
+        frame; the last command again on a repeated one; a DEGRADED step (holding the
+        last valid values) on an invalid one."""
+        status = self.handle(msg, now)
+        if msg.arbitration_id != self._sensors_id:
+            return
+        if status is FrameStatus.FRESH:
+            self.write(self.update(now), now)
+        elif status is FrameStatus.REPEATED:
+            self._send_command(self.last_command, self.last_sensor_counter)
+        elif status in _INVALID and self.last_reading is not None and not self.config.lockstep \
+                and now - self._last_step_time >= 0.5 * self.config.dt:
+            self.write(self.update(now), now)
+
+    def idle(self, now: float) -> None:
+        """The frame trigger's reaction to no frame: FAILSAFE (and base braking, once)
+        when the sensor data have gone stale."""
+        if not self.config.lockstep and self.last_reading is not None \
+                and self.health.stale("PlantSensors", now) and self.mode is not AbsMode.FAILSAFE:
+            self.write(self.update(now), now)
+
+    def _enter_failsafe(self, age: float) -> None:
+        """Sensor data stale beyond the timeout: FAILSAFE, DTC sensor_timeout, the valid run restarts."""
+        if self.mode is not AbsMode.FAILSAFE:
+            log.warning("sensor data stale for %.1f ms: FAILSAFE (base braking)", age * 1e3)
+        self.fault_flags |= FAULT_SENSOR_TIMEOUT
+        self.dtc = DTC_SENSOR_TIMEOUT
+        self.mode = AbsMode.FAILSAFE
+        self.valid_run = 0
+
+    def _count_exception(self, where: str, context: object) -> None:
+        self.exceptions += 1
+        self.fault_flags |= FAULT_EXCEPTION
+        self.dtc = DTC_INTERNAL_EXCEPTION
+        self.mode = AbsMode.FAILSAFE
+        self.valid_run = 0
+        log.exception("%s failed (step %d, mode %s, context %r): FAILSAFE", where, self.steps, self.mode.name,
+                      context)
 
     def drain(self, now: float) -> None:
         """Handle every frame waiting on the bus (timer trigger)."""
@@ -189,18 +265,25 @@ class EcuNode:
 
     # -- update -------------------------------------------------------------------------
     def update(self, now: float) -> ValveCommand:
-        """One control step from the newest sensor values; never raises."""
+        """One control step from the newest sensor values; never raises.
+
+        Stale sensor data (older than the PlantSensors timeout) → FAILSAFE and base
+        braking; FAILSAFE holds until ``recovery_frames`` valid frames in a row; a
+        step without a fresh frame holds the last valid values (DEGRADED).
+        """
         cfg = self.config
-        stale = self.last_reading is None or (not cfg.lockstep and self.health.stale("PlantSensors", now))
+        self._last_step_time = now
         try:
+            stale = self.last_reading is None or (not cfg.lockstep and self.health.stale("PlantSensors", now))
+            if not cfg.lockstep and "SlipTarget" in self.health.last_valid \
+                    and self.health.stale("SlipTarget", now):
+                if not self.fault_flags & FAULT_SLIP_TARGET_TIMEOUT:
+                    self.dtc = DTC_SLIP_TARGET_TIMEOUT     # keep the last hint: it is a target, not a sensor
+                self.fault_flags |= FAULT_SLIP_TARGET_TIMEOUT
             if stale:
-                if self.last_reading is not None and self.mode is not AbsMode.FAILSAFE:
-                    log.warning("sensor data stale for %.1f ms: FAILSAFE (base braking)",
-                                self.health.age("PlantSensors", now) * 1e3)
-                self.fault_flags |= FAULT_SENSOR_TIMEOUT
                 if self.last_reading is not None:
-                    self.dtc = DTC_SENSOR_TIMEOUT
-                    self.mode = AbsMode.FAILSAFE
+                    self._enter_failsafe(self.health.age("PlantSensors", now))
+                self.fault_flags |= FAULT_SENSOR_TIMEOUT
                 self.valid_run = 0
                 command = BASE_BRAKING
             elif self.mode is AbsMode.FAILSAFE and self.valid_run < cfg.recovery_frames:
@@ -214,18 +297,15 @@ class EcuNode:
                     mode = AbsMode.ACTIVE if self.fresh else AbsMode.DEGRADED
                     out = self.controller.step(ControllerInput(reading.wheel_speed, reading.chamber_pressure,
                                                                reading.vehicle_speed, self.slip_target), cfg.dt)
+                    if not (0.0 <= out.inlet_duty <= 1.0 and 0.0 <= out.outlet_duty <= 1.0):
+                        raise ValueError(f"controller {self.controller.name} returned duties out of [0, 1]: {out!r}")
                     self.mode = mode
                     command = ValveCommand(out.inlet_duty, out.outlet_duty, mode) if out.mode is not mode else out
                     self.steps += 1
                 if self.fresh:
                     self.fault_flags &= ~(FAULT_SENSOR_TIMEOUT | FAULT_SENSOR_E2E | FAULT_SENSOR_RANGE)
         except Exception:
-            self.exceptions += 1
-            self.fault_flags |= FAULT_EXCEPTION
-            self.dtc = DTC_INTERNAL_EXCEPTION
-            self.mode = AbsMode.FAILSAFE
-            log.exception("controller step failed (step %d, reading %r, slip target %.3f): FAILSAFE",
-                          self.steps, self.last_reading, self.slip_target)
+            self._count_exception("controller step", (self.last_reading, self.slip_target))
             command = BASE_BRAKING
         self.fresh = False
         return command
@@ -286,23 +366,25 @@ class EcuNode:
     def _run_frame_triggered(self, stop: threading.Event, max_steps: int | None) -> None:
         clock = self.clock
         recv = self.bus.recv
-        sensors_id = self._sensors_id
+        lockstep = self.config.lockstep
         while not stop.is_set() and (max_steps is None or self.steps < max_steps):
-            msg = recv(0.05)
-            now = clock()
-            if msg is None:
-                self._report_missing_peer(now)
-                if not self.config.lockstep and self.last_reading is not None \
-                        and self.health.stale("PlantSensors", now) and self.mode is not AbsMode.FAILSAFE:
-                    self.write(self.update(now), now)
-                continue
-            status = self.handle(msg, now)
-            if msg.arbitration_id != sensors_id:
-                continue
-            if status is FrameStatus.FRESH:
-                self.write(self.update(now), now)
-            elif status is FrameStatus.REPEATED:
-                self._send_command(self.last_command, self.last_sensor_counter)
+            # Wake no later than the sensor timeout, so staleness is seen within it.
+            wait = 0.05
+            if not lockstep and self.last_reading is not None and self.mode is not AbsMode.FAILSAFE:
+                wait = min(wait, max(self.sensor_timeout - self.health.age("PlantSensors", clock()), 0.0) + 1e-4)
+            msg = None
+            try:
+                msg = recv(wait)
+                now = clock()
+                if msg is None:
+                    self._report_missing_peer(now)
+                    self.idle(now)
+                else:
+                    self.poll(msg, now)
+            except can.CanError as exc:
+                self._bus_error(exc)
+            except Exception:
+                self._recover_from_exception("frame-triggered step", msg)
 
     def _run_timer_triggered(self, stop: threading.Event, max_steps: int | None) -> None:
         loop = FixedRateLoop(self.config.dt, busy_wait=self.config.busy_wait, clock=self.clock, stop=stop,
@@ -310,12 +392,33 @@ class EcuNode:
         self.loop_stats = loop.stats
         for tick in loop:
             now = tick.now
-            self.drain(now)
-            if self.last_reading is None:
-                self._report_missing_peer(now)
-            else:
-                self.write(self.update(now), now)
+            try:
+                self.drain(now)
+                if self.last_reading is None:
+                    self._report_missing_peer(now)
+                else:
+                    self.write(self.update(now), now)
+            except can.CanError as exc:
+                self._bus_error(exc)
+            except Exception:
+                self._recover_from_exception("timer-triggered step", tick.index)
             tick.done()
+
+    def _bus_error(self, exc: Exception) -> None:
+        self.bus_errors += 1
+        self.fault_flags |= FAULT_BUS_ERROR
+        self.dtc = DTC_BUS_FAULT
+        if self.bus_errors == 1 or self.bus_errors % 1000 == 0:
+            log.warning("bus error (%d so far): %s", self.bus_errors, exc)
+        time.sleep(0.001)      # a dead bus must not spin the CPU
+
+    def _recover_from_exception(self, where: str, context: object) -> None:
+        """The loop boundary: log with context, FAILSAFE, send base braking; never re-raise."""
+        self._count_exception(where, context)
+        try:
+            self._send_command(BASE_BRAKING, self.last_sensor_counter)
+        except Exception:
+            log.exception("could not send base braking after the exception")
 
     def _report_missing_peer(self, now: float) -> None:
         if now - self._last_sensor_seen > self.config.peer_timeout and \
@@ -334,6 +437,7 @@ class EcuNode:
             "dtc": self.dtc,
             "fault_flags": self.fault_flags,
             "exceptions": self.exceptions,
+            "foreign_commands": self.foreign_commands,
             "bus_errors": self.bus_errors,
             "frames_sent": self.frames_sent,
             "missed_deadlines": stats.missed_deadlines if stats else 0,

@@ -108,6 +108,8 @@ class PlantNode:
         self.resends = 0
         self.stale_echoes = 0
         self.bus_errors = 0
+        self.exceptions = 0
+        self._last_command_time = -math.inf
         self.steps = 0
         self.sensor_counter = 0
         self._next_counter = 0
@@ -276,12 +278,21 @@ class PlantNode:
         reading = plant.reading()
         step = 0
         while not stop.is_set() and not self._finished(step, max_steps):
-            self.publish(reading, step)
-            command = self._await_command(self.sensor_counter, reading, stop)
-            if command is None:
-                self.ended = "stopped"
-                break
-            self.mode = MODE_RUNNING
+            try:
+                self.publish(reading, step)
+                command = self._await_command(self.sensor_counter, reading, stop)
+                if command is None:
+                    self.ended = "stopped"
+                    break
+                self.mode = MODE_RUNNING
+            except PeerMissing:
+                raise
+            except can.CanError as exc:
+                self._bus_error(exc)
+                command = DEENERGISED
+            except Exception:
+                self._count_exception("lockstep step", step)
+                command = DEENERGISED
             self.command = command
             self._record(reading, command)
             reading = plant.step(command, cfg.dt)
@@ -301,43 +312,117 @@ class PlantNode:
             return
         self.command = first
         self.mode = MODE_RUNNING
-        last_command_time = self.clock()
+        self._last_command_time = self.clock()
         recv = self.bus.recv
         loop = FixedRateLoop(cfg.dt, busy_wait=cfg.busy_wait, clock=self.clock, stop=stop)
         self.loop_stats = loop.stats
         step = 0
         for tick in loop:
             now = tick.now
-            while True:
-                msg = recv(0.0)
-                if msg is None:
+            try:
+                while True:
+                    msg = recv(0.0)
+                    if msg is None:
+                        break
+                    self.receive(msg, now)
+                command = self.applied_command(now)
+                if self._finished(step, max_steps):
+                    tick.done()
                     break
-                taken = self._take(msg, now)
-                if taken is not None:
-                    self.command = taken[0]
-                    last_command_time = now
-            if now - last_command_time > self.command_timeout:
-                if self.mode != MODE_DEENERGISED:
-                    self.valve_timeouts += 1
-                    self.fault_flags |= FAULT_COMMAND_TIMEOUT
-                    log.warning("valve command stale for %.1f ms: solenoids de-energised",
-                                (now - last_command_time) * 1e3)
-                self.mode = MODE_DEENERGISED
+                self.publish(reading, step)
+            except can.CanError as exc:
+                self._bus_error(exc)
                 command = DEENERGISED
-            else:
-                if self.mode == MODE_DEENERGISED:
-                    self.fault_flags &= ~FAULT_COMMAND_TIMEOUT
-                self.mode = MODE_RUNNING
-                command = self.command
-            if self._finished(step, max_steps):
-                tick.done()
-                break
-            self.publish(reading, step)
+            except Exception:
+                self._count_exception("realtime step", step)
+                command = DEENERGISED
             self._record(reading, command)
-            reading = plant.step(command, cfg.dt)
+            reading = self._step_plant(command)
             step += 1
             self.steps = step
             tick.done()
+
+    # -- pieces of a realtime step (also driven by a simulated clock: abs_hil.faults) ----
+    def receive(self, msg: can.Message, now: float) -> None:
+        """Take one received frame: a fresh valid ValveCommand becomes the held command."""
+        taken = self._take(msg, now)
+        if taken is not None:
+            self.command = taken[0]
+            self._last_command_time = now
+
+    def applied_command(self, now: float) -> ValveCommand:
+        """The held command, or DEENERGISED once it is older than its timeout (counted once)."""
+        # The receive health's timeout test (3 cycles, a 1e-6 margin against clock rounding).
+        if self.health.stale("ValveCommand", now):
+            if self.mode != MODE_DEENERGISED:
+                self.valve_timeouts += 1
+                self.fault_flags |= FAULT_COMMAND_TIMEOUT
+                log.warning("valve command stale for %.1f ms: solenoids de-energised",
+                            (now - self._last_command_time) * 1e3)
+            self.mode = MODE_DEENERGISED
+            return DEENERGISED
+        if self.mode == MODE_DEENERGISED:
+            self.fault_flags &= ~FAULT_COMMAND_TIMEOUT
+        self.mode = MODE_RUNNING
+        return self.command
+
+    def exchange_step(self, step: int, reading: SensorReading, now: float,
+                      respond: Callable[[], None]) -> SensorReading:
+        """One realtime step on a simulated clock: publish, let the peer ``respond``
+        (the campaign steps the ECU there), take its frames, apply the command (or
+        de-energise on timeout), advance the plant. Never raises for a bad frame.
+        """
+        command = DEENERGISED
+        try:
+            self.publish(reading, step)
+            respond()
+            while True:
+                msg = self.bus.recv(0.0)
+                if msg is None:
+                    break
+                self.receive(msg, now)
+            command = self.applied_command(now)
+        except can.CanError as exc:
+            self._bus_error(exc)
+        except Exception:
+            self._count_exception("simulated step", step)
+        self._record(reading, command)
+        reading = self._step_plant(command)
+        self.steps = step + 1
+        return reading
+
+    def restart_shell(self) -> None:
+        """What a restart of the plant process does to what it sends and receives: alive
+        counters from 0, a new receive health monitor and hint sender, no held command.
+        The emulated hydraulics and vehicle (``self.plant``) carry on, as hardware would."""
+        self.health = ReceiveHealth(self.codec, ("ValveCommand",))
+        self.hints = HintSender(self.codec.cycle_time("SlipTarget"))
+        self.sensor_counter = self._next_counter = self.slip_counter = 0
+        self.command = DEENERGISED
+        self._last_command_time = -math.inf
+        self.mode = MODE_WAITING
+
+    def hold_deenergised(self, reading: SensorReading) -> SensorReading:
+        """A step with the shell down (the plant process restarting): no frames, the
+        solenoids de-energised, the hydraulics and vehicle carry on."""
+        self._record(reading, DEENERGISED)
+        self.steps += 1
+        return self._step_plant(DEENERGISED)
+
+    def _step_plant(self, command: ValveCommand) -> SensorReading:
+        return self.plant.step(command, self.config.dt)
+
+    def _bus_error(self, exc: Exception) -> None:
+        self.bus_errors += 1
+        if self.bus_errors == 1 or self.bus_errors % 1000 == 0:
+            log.warning("bus error (%d so far): %s", self.bus_errors, exc)
+
+    def _count_exception(self, where: str, context: object) -> None:
+        """The loop boundary: log with context; the step runs with de-energised valves."""
+        self.exceptions += 1
+        self.fault_flags |= FAULT_EXCEPTION
+        log.exception("%s failed (step %d, context %r): valves de-energised for this step", where,
+                      self.steps, context)
 
     # -- report -------------------------------------------------------------------------
     def summary(self) -> dict[str, Any]:
@@ -353,6 +438,8 @@ class PlantNode:
             "resends": self.resends,
             "stale_echoes": self.stale_echoes,
             "bus_errors": self.bus_errors,
+            "exceptions": self.exceptions,
+            "fault_flags": self.fault_flags,
             "missed_deadlines": stats.missed_deadlines if stats else 0,
             "overruns": stats.overruns if stats else 0,
             **self.health.summary(),

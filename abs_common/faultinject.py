@@ -1,0 +1,261 @@
+"""Fault injection at the bus boundary: a bus wrapper that drops, delays, duplicates
+and corrupts the frames a node sends, and an injector node that adds frames of its own.
+
+Both are test doubles in the sense of ros2_control's test components: the node
+under test runs unchanged on a real python-can bus; only what crosses the boundary
+is altered. Every fault is active in a window ``[start, end)`` of the injector's
+clock (simulated time in the campaign, so a campaign is deterministic) and draws
+its randomness from its own seeded generator.
+
+Kinds (``Fault.kind``) and their parameters:
+
+=================  ===============================================================
+drop               ``probability`` (1.0 = a burst: every frame in the window)
+delay              ``delay`` s added to each frame; ``jitter`` s uniform extra
+duplicate          each frame sent twice
+bad_crc            ``probability`` of flipping the CRC byte
+frozen_counter     the alive counter stays at its value at the window's start
+stuck              ``signal`` keeps its value at the window's start
+offset             ``signal`` + ``amount`` (a sensor step)
+noise              ``signal`` + N(0, ``sigma``) (clamped into the DBC range)
+out_of_range       ``signal``'s raw field set to all ones (beyond the DBC max), CRC valid
+=================  ===============================================================
+
+Signal faults re-encode the frame with the codec, keeping its alive counter and
+recomputing the E2E CRC: the receiver sees a well-formed frame with wrong data.
+The injector node's kinds (``flood``, ``rogue_valves``) are in :class:`InjectorNode`.
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+import random
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import can
+
+from .codec import Codec, crc8_profile2, default_codec
+from .errors import ConfigError
+
+BUS_KINDS = ("drop", "delay", "duplicate", "bad_crc", "frozen_counter", "stuck", "offset", "noise",
+             "out_of_range")
+NODE_KINDS = ("flood", "rogue_valves")
+
+
+@dataclass(frozen=True, slots=True)
+class Fault:
+    """One fault: ``kind`` on frames of message ``target`` (a DBC name) in ``[start, end)`` s."""
+
+    kind: str
+    start: float = 1.0
+    end: float = float("inf")
+    target: str = "PlantSensors"
+    probability: float = 1.0
+    delay: float = 0.0
+    jitter: float = 0.0
+    signal: str = ""
+    amount: float = 0.0
+    sigma: float = 0.0
+    rate: int = 1            # flood / rogue: frames per injector step
+    seed: int = 1
+
+    def __post_init__(self) -> None:
+        if self.kind not in BUS_KINDS + NODE_KINDS:
+            raise ConfigError("kind", f"one of {', '.join(BUS_KINDS + NODE_KINDS)}", self.kind)
+        if not 0.0 <= self.probability <= 1.0:
+            raise ConfigError("probability", "a probability in [0, 1]", self.probability)
+        if self.end < self.start:
+            raise ConfigError("end", f"a time after start = {self.start:g} s", self.end)
+
+    def active(self, now: float) -> bool:
+        return self.start <= now < self.end
+
+
+@dataclass
+class InjectionStats:
+    dropped: int = 0
+    delayed: int = 0
+    duplicated: int = 0
+    corrupted: int = 0
+    altered: int = 0
+    injected: int = 0
+    first_event: float | None = None
+
+    def event(self, now: float) -> None:
+        if self.first_event is None:
+            self.first_event = now
+
+
+class FaultyBus:
+    """Wraps a ``can.BusABC``: ``send`` applies the active faults; everything else passes.
+
+    ``clock`` gives the fault windows' time. Delayed frames are held and sent by
+    :meth:`pump` (call it every step) once due.
+    """
+
+    def __init__(self, bus: can.BusABC, faults: list[Fault] | tuple[Fault, ...], clock: Callable[[], float], *,
+                 codec: Codec | None = None) -> None:
+        self.bus = bus
+        self.faults = [f for f in faults if f.kind in BUS_KINDS]
+        self.clock = clock
+        self.codec = codec or default_codec()
+        self.stats = InjectionStats()
+        self._rng = {id(f): random.Random(f.seed) for f in self.faults}
+        self._held: list[tuple[float, int, can.Message]] = []
+        self._order = itertools.count()
+        self._frozen: dict[int, Any] = {}      # id(fault) → the value captured at the window's start
+        self._ids = {name: self.codec.frame_id(name) for name in {f.target for f in self.faults}}
+
+    # -- the can.BusABC surface the nodes use ---------------------------------------------
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        now = self.clock()
+        out = [msg]
+        for fault in self.faults:
+            if msg.arbitration_id != self._ids[fault.target]:
+                continue
+            if not fault.active(now):
+                self._frozen.pop(id(fault), None)
+                continue
+            out = [m for m in (self._apply(fault, m, now) for m in out) for m in m]
+        delay = 0.0
+        for fault in self.faults:
+            if fault.kind == "delay" and fault.active(now) and msg.arbitration_id == self._ids[fault.target]:
+                delay += fault.delay + self._rng[id(fault)].uniform(0.0, fault.jitter)
+        for m in out:
+            if delay > 0.0:
+                self.stats.delayed += 1
+                self.stats.event(now)
+                heapq.heappush(self._held, (now + delay, next(self._order), m))
+            else:
+                self.bus.send(m, timeout)
+
+    def pump(self, now: float) -> None:
+        """Send every held frame whose time has come."""
+        held = self._held
+        while held and held[0][0] <= now + 1e-12:
+            _, _, msg = heapq.heappop(held)
+            self.bus.send(msg)
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        return self.bus.recv(timeout)
+
+    def shutdown(self) -> None:
+        self.bus.shutdown()
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.bus, name)
+
+    # -- the faults -----------------------------------------------------------------------
+    def _apply(self, fault: Fault, msg: can.Message, now: float) -> list[can.Message]:
+        kind = fault.kind
+        rng = self._rng[id(fault)]
+        stats = self.stats
+        if kind == "drop":
+            if fault.probability >= 1.0 or rng.random() < fault.probability:
+                stats.dropped += 1
+                stats.event(now)
+                return []
+            return [msg]
+        if kind == "duplicate":
+            stats.duplicated += 1
+            stats.event(now)
+            return [msg, _copy(msg, bytes(msg.data))]
+        if kind == "delay":
+            return [msg]                        # scheduled in send()
+        data = bytearray(msg.data)
+        name = fault.target
+        if kind == "bad_crc":
+            if rng.random() >= fault.probability:
+                return [msg]
+            data[0] ^= 0xFF
+            stats.corrupted += 1
+            stats.event(now)
+            return [_copy(msg, bytes(data))]
+        if kind == "frozen_counter":
+            frozen = self._frozen.setdefault(id(fault), data[1] & 0x0F)
+            data[1] = (data[1] & 0xF0) | frozen
+            self._seal(name, data)
+            stats.altered += 1
+            stats.event(now)
+            return [_copy(msg, bytes(data))]
+        if kind == "out_of_range":
+            signal = self.codec.message(name).get_signal_by_name(fault.signal)
+            word = int.from_bytes(data, "little") | (((1 << signal.length) - 1) << signal.start)
+            data = bytearray(word.to_bytes(len(data), "little"))
+            self._seal(name, data)
+            stats.altered += 1
+            stats.event(now)
+            return [_copy(msg, bytes(data))]
+        # Signal faults: decode, change one value, re-encode with the same counter.
+        decoded = self.codec.decode(msg.arbitration_id, bytes(data))
+        values = {k: decoded.values[k] for k in self.codec.signals(name)}
+        value = values[fault.signal]
+        if kind == "stuck":
+            value = self._frozen.setdefault(id(fault), value)
+        elif kind == "offset":
+            value = value + fault.amount
+        elif kind == "noise":
+            value = value + rng.gauss(0.0, fault.sigma)
+        lo, hi = self.codec.signal_range(name, fault.signal)
+        values[fault.signal] = min(max(value, lo), hi)
+        stats.altered += 1
+        stats.event(now)
+        return [_copy(msg, self.codec.encode(name, values, decoded.counter))]
+
+    def _seal(self, name: str, data: bytearray) -> None:
+        data_id = self.codec.data_id(name)
+        if data_id is not None:
+            data[0] = crc8_profile2(bytes(data), data_id)
+
+
+def _copy(msg: can.Message, data: bytes) -> can.Message:
+    return can.Message(arbitration_id=msg.arbitration_id, data=data, is_extended_id=msg.is_extended_id,
+                       dlc=len(data), timestamp=msg.timestamp)
+
+
+class InjectorNode:
+    """A node of its own on the bus: a flood of frames with IDs the DBC does not define
+    (``flood``), or a rogue sender of well-formed ValveCommand frames with the ECU's ID
+    (``rogue_valves``: inlet closed, outlet open, i.e. no brake). The rogue is the worst
+    case for E2E: it listens to the ECU's frames and sends the next alive counter, so
+    its frame is the fresh one and the ECU's own next frame looks repeated."""
+
+    def __init__(self, bus: can.BusABC, faults: list[Fault] | tuple[Fault, ...], *, codec: Codec | None = None) -> None:
+        self.bus = bus
+        self.faults = [f for f in faults if f.kind in NODE_KINDS]
+        self.codec = codec or default_codec()
+        self.stats = InjectionStats()
+        self._rng = {id(f): random.Random(f.seed) for f in self.faults}
+        known = set(self.codec.frame_ids.values())
+        self._unknown = [i for i in range(0x000, 0x7FF) if i not in known]
+        self._counter = 7
+
+    def emit(self, now: float, sensor_counter: int = 0) -> None:
+        """Send this step's injected frames."""
+        valve_id = self.codec.frame_id("ValveCommand")
+        while (heard := self.bus.recv(0.0)) is not None:       # what the rogue overhears
+            if heard.arbitration_id == valve_id and len(heard.data) > 1:
+                self._counter = (heard.data[1] + 1) & 0xF
+        for fault in self.faults:
+            if not fault.active(now):
+                continue
+            rng = self._rng[id(fault)]
+            for _ in range(fault.rate):
+                if fault.kind == "flood":
+                    frame_id = rng.choice(self._unknown)
+                    data = bytes(rng.getrandbits(8) for _ in range(rng.randint(0, 8)))
+                    msg = can.Message(arbitration_id=frame_id, data=data, is_extended_id=False, dlc=len(data))
+                else:
+                    command = self.codec.encode("ValveCommand", {"inlet_valve_duty": 0.0, "outlet_valve_duty": 1.0,
+                                                                 "ecu_mode": 1, "sensor_counter_echo": sensor_counter},
+                                                self._counter)
+                    self._counter = (self._counter + 1) & 0xF
+                    msg = self.codec.can_message("ValveCommand", command)
+                self.bus.send(msg)
+                self.stats.injected += 1
+                self.stats.event(now)
+
+    def shutdown(self) -> None:
+        self.bus.shutdown()

@@ -1,0 +1,414 @@
+"""``abs-hil faults SCENARIO``: a fault campaign on the rig's two nodes.
+
+Each case runs the unchanged :class:`~ecu.node.EcuNode` and
+:class:`~plant_sim.node.PlantNode` on python-can virtual buses of one channel,
+with a logger node writing every frame, stepped on a **simulated clock**: each
+step the plant publishes, the ECU reacts to what arrived (the frame trigger:
+``EcuNode.poll``/``idle``), the plant takes the newest valid command or
+de-energises its valves once the command is older than its DBC timeout. This is
+the realtime protocol with all timeouts in simulated time, hence deterministic,
+faster than real time and bounded (no waiting for answers that a fault swallowed,
+which a lockstep plant would do). Without faults it takes the same steps as the
+lockstep run and ``abs-hil sim --quantise``.
+
+Faults sit at the bus boundary (:mod:`abs_common.faultinject`): a wrapper on
+the sending node's bus (loss, bursts, delay, jitter, duplicates, bad CRCs, a
+frozen counter, stuck/stepped/noisy/out-of-range sensor values), an injector
+node (a flood of unknown IDs, a rogue sender of valve commands with the ECU's
+ID), or the campaign itself (the ECU killed and restarted, the plant process
+restarted while the hydraulics carry on).
+
+For each case: detected (the first change of any receive counter, fault flag,
+mode or timeout after the first injected fault), the detection time, the ECU's
+worst mode and last DTC, slip MAE, stopping distance, wheel-lock time, whether
+the vehicle stopped, and frames lost between the bus and the log.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import tempfile
+import time
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import can
+import numpy as np
+
+from abs_common.bus import open_bus
+from abs_common.codec import default_codec
+from abs_common.faultinject import Fault, FaultyBus, InjectorNode
+from abs_common.frames import AbsMode
+
+from .metrics import stop_metrics
+
+_ECU_SENDS = ("ValveCommand", "EcuStatus1", "EcuStatus2")
+
+
+@dataclass(frozen=True, slots=True)
+class Case:
+    """A named fault case: bus faults and/or ``kill_ecu``/``restart_plant`` = (from, to) s."""
+
+    name: str
+    description: str
+    faults: tuple[Fault, ...] = ()
+    kill_ecu: tuple[float, float] | None = None
+    restart_plant: tuple[float, float] | None = None
+    forces_base_braking: bool = False       # the expected reaction is base braking (wheel lock allowed)
+
+
+def default_cases() -> list[Case]:
+    """The campaign, simplest first. Windows start at 1.0 s (snow, ABS active)."""
+    ws = "wheel_speed"
+    return [
+        Case("loss_1pct", "1 % random loss of PlantSensors, 1–5 s", (Fault("drop", 1.0, 5.0, probability=0.01),)),
+        Case("loss_10pct", "10 % random loss of PlantSensors, 1–5 s", (Fault("drop", 1.0, 5.0, probability=0.10),)),
+        Case("burst_20ms", "every PlantSensors frame lost for 20 ms", (Fault("drop", 1.0, 1.02),),
+             forces_base_braking=True),
+        Case("burst_200ms", "every PlantSensors frame lost for 200 ms", (Fault("drop", 1.0, 1.2),),
+             forces_base_braking=True),
+        Case("bad_crc_10pct", "10 % of PlantSensors with a corrupted CRC, 1–3 s",
+             (Fault("bad_crc", 1.0, 3.0, probability=0.10),)),
+        Case("bad_crc_burst_50ms", "every PlantSensors CRC corrupted for 50 ms", (Fault("bad_crc", 1.0, 1.05),),
+             forces_base_braking=True),
+        Case("frozen_counter_100ms", "PlantSensors alive counter frozen for 100 ms",
+             (Fault("frozen_counter", 1.0, 1.1),), forces_base_braking=True),
+        Case("stuck_wheel_speed_200ms", "wheel_speed stuck at its value for 200 ms (E2E valid)",
+             (Fault("stuck", 1.0, 1.2, signal=ws),)),
+        Case("unknown_id_flood", "5 frames of unknown IDs per ms, 1–3 s", (Fault("flood", 1.0, 3.0, rate=5),)),
+        Case("command_loss_10pct", "10 % random loss of ValveCommand, 1–5 s",
+             (Fault("drop", 1.0, 5.0, target="ValveCommand", probability=0.10),)),
+        Case("command_burst_50ms", "every ValveCommand lost for 50 ms", (Fault("drop", 1.0, 1.05, target="ValveCommand"),),
+             forces_base_braking=True),
+        Case("delay_5ms", "PlantSensors delayed by 5 ms, 1–3 s", (Fault("delay", 1.0, 3.0, delay=0.005),),
+             forces_base_braking=True),
+        Case("jitter_2ms", "PlantSensors delayed by U(0, 2 ms) (reordering), 1–3 s",
+             (Fault("delay", 1.0, 3.0, jitter=0.002),)),
+        Case("duplicate", "every PlantSensors frame sent twice, 1–3 s", (Fault("duplicate", 1.0, 3.0),)),
+        Case("sensor_step_+10rad/s", "wheel_speed + 10 rad/s, 1–1.5 s (E2E valid)",
+             (Fault("offset", 1.0, 1.5, signal=ws, amount=10.0),)),
+        Case("sensor_noise_1rad/s", "wheel_speed + N(0, 1 rad/s), 1–3 s (E2E valid)",
+             (Fault("noise", 1.0, 3.0, signal=ws, sigma=1.0),)),
+        Case("out_of_range_50ms", "vehicle_speed beyond the DBC max for 50 ms (CRC valid)",
+             (Fault("out_of_range", 1.0, 1.05, signal="vehicle_speed"),), forces_base_braking=True),
+        Case("slip_target_loss", "every SlipTarget frame lost, 1–3 s", (Fault("drop", 1.0, 3.0, target="SlipTarget"),)),
+        Case("rogue_valve_commands", "a rogue node sends ValveCommand (no brake) with the ECU's ID, 1–1.2 s",
+             (Fault("rogue_valves", 1.0, 1.2),)),
+        Case("ecu_kill_restart", "the ECU killed at 1.0 s (no safe command) and restarted at 1.1 s",
+             kill_ecu=(1.0, 1.1), forces_base_braking=True),
+        Case("plant_restart", "the plant process down 1.0–1.05 s (valves de-energised), counters from 0",
+             restart_plant=(1.0, 1.05), forces_base_braking=True),
+    ]
+
+
+_MODE_RANK = {AbsMode.PASSIVE: 0, AbsMode.ACTIVE: 0, AbsMode.DEGRADED: 1, AbsMode.FAILSAFE: 2}
+
+
+def _dtc_names() -> dict[int, str]:
+    signal = default_codec().message("EcuStatus2").get_signal_by_name("dtc")
+    return {int(k): str(v) for k, v in (signal.conversion.choices or {}).items()}
+
+
+def _signature(ecu: Any, plant: Any) -> tuple:
+    """What a monitor on the bus would see change when a fault is detected."""
+    return (ecu.fault_flags, int(ecu.mode is AbsMode.DEGRADED or ecu.mode is AbsMode.FAILSAFE), ecu.dtc,
+            sum(ecu.health.errors.values()), plant.fault_flags, sum(plant.health.errors.values()),
+            plant.valve_timeouts, plant.mode == 2)
+
+
+def run_case(scenario_name: str, case: Case | None, *, dt: float = 1e-3, controller: str = "ndo",
+             gains: str = "tuned", log_dir: str | Path | None = None) -> dict[str, Any]:
+    """Run one case (``None``: the fault-free baseline); returns its row."""
+    from ecu.node import EcuConfig, EcuNode
+    from ecu.registry import make_controller
+    from plant_sim.node import PlantNode, PlantNodeConfig
+    from plant_sim.scenario import load_scenario
+
+    scenario = load_scenario(scenario_name)
+    codec = default_codec()
+    faults = case.faults if case else ()
+    channel = f"abs-hil-faults-{uuid.uuid4().hex[:8]}-bus"   # no trailing digits: BLF takes them as a channel number
+    bus_config = {"interface": "virtual", "channel": channel}
+    now_box = [0.0]
+    clock: Callable[[], float] = lambda: now_box[0]
+    ecu_targets = [f for f in faults if f.target in _ECU_SENDS]
+    plant_targets = [f for f in faults if f.target not in _ECU_SENDS]
+
+    def new_ecu() -> EcuNode:
+        bus = open_bus(bus_config)
+        if ecu_targets:
+            bus = FaultyBus(bus, ecu_targets, clock, codec=codec)
+        config = EcuConfig(dt=dt, stop_speed=scenario.stop_speed, delay=scenario.plant.delay, lockstep=False)
+        return EcuNode(bus, make_controller(controller, gains=gains, delay=scenario.plant.delay), config,
+                       codec=codec, clock=clock)
+
+    log_bus = open_bus(bus_config)
+    tmp = None
+    if log_dir is None:
+        tmp = tempfile.TemporaryDirectory(prefix="abs-hil-faults-")
+        log_dir = tmp.name
+    log_path = Path(log_dir) / f"{case.name if case else 'baseline'}.blf".replace("/", "_").replace("+", "p")
+    writer = can.Logger(str(log_path))
+    logged = 0
+    plant_bus = FaultyBus(open_bus(bus_config), plant_targets, clock, codec=codec)
+    injector = InjectorNode(open_bus(bus_config), faults, codec=codec)
+    ecu = new_ecu()
+    ecus = [ecu]
+    plant = PlantNode(plant_bus, scenario, PlantNodeConfig(dt=dt, clock="realtime"), codec=codec, clock=clock)
+    max_steps = int(math.floor(scenario.duration / dt + 1e-9))
+    reading = plant.plant.reading()
+    ecu_alive = True
+    plant_down = False
+    worst = AbsMode.ACTIVE
+    modes_seen: set[str] = set()
+    last_dtc = 0
+    onset_signature = None
+    detected_at: float | None = None
+    first_event: float | None = None
+    started = time.perf_counter()
+
+    def drain_log() -> None:
+        nonlocal logged
+        while (msg := log_bus.recv(0.0)) is not None:
+            writer(msg)
+            logged += 1
+
+    def respond() -> None:
+        now = now_box[0]
+        plant_bus.pump(now)
+        for bus in (ecu.bus,):
+            if isinstance(bus, FaultyBus):
+                bus.pump(now)
+        if ecu_alive:
+            while (msg := ecu.bus.recv(0.0)) is not None:
+                ecu.poll(msg, now)
+            ecu.idle(now)
+        injector.emit(now, plant.sensor_counter)     # after the ECU: a rogue command is the newest
+        drain_log()
+
+    try:
+        for step in range(max_steps):
+            now = step * dt
+            now_box[0] = now
+            if plant.plant.truth().vehicle_speed < scenario.stop_speed:
+                break
+            if case and case.kill_ecu:
+                if ecu_alive and case.kill_ecu[0] <= now < case.kill_ecu[1]:
+                    ecu.bus.shutdown()           # SIGKILL: no safe command, the frames in its queue are gone
+                    ecu_alive = False
+                elif not ecu_alive and now >= case.kill_ecu[1]:
+                    ecu = new_ecu()
+                    ecus.append(ecu)
+                    ecu_alive = True
+            if case and case.restart_plant:
+                if case.restart_plant[0] <= now < case.restart_plant[1]:
+                    plant_down = True
+                elif plant_down:
+                    plant_down = False
+                    plant.restart_shell()
+            if plant_down:
+                reading = plant.hold_deenergised(reading)
+                if ecu_alive:
+                    ecu.idle(now)
+                drain_log()
+            else:
+                reading = plant.exchange_step(step, reading, now, respond)
+            # Detection and reaction.
+            events = [s.first_event for s in (plant_bus.stats, injector.stats) if s.first_event is not None]
+            if isinstance(ecu.bus, FaultyBus) and ecu.bus.stats.first_event is not None:
+                events.append(ecu.bus.stats.first_event)
+            if case and case.kill_ecu and now >= case.kill_ecu[0]:
+                events.append(case.kill_ecu[0])
+            if case and case.restart_plant and now >= case.restart_plant[0]:
+                events.append(case.restart_plant[0])
+            if events and first_event is None:
+                first_event = min(events)
+                onset_signature = _signature(ecu, plant) if not (case and (case.kill_ecu or case.restart_plant)) \
+                    else None
+            if first_event is not None:
+                if detected_at is None:
+                    sig = _signature(ecu, plant)
+                    if onset_signature is None:
+                        onset_signature = _baseline_signature(ecu, plant)
+                    if sig != onset_signature:
+                        detected_at = now
+                if ecu_alive:
+                    if _MODE_RANK[ecu.mode] > _MODE_RANK[worst]:
+                        worst = ecu.mode
+                    modes_seen.add(ecu.mode.name)
+                    if ecu.dtc:
+                        last_dtc = ecu.dtc
+    finally:
+        wall = time.perf_counter() - started
+        drain_log()
+        writer.stop()
+        for node in ecus:
+            try:
+                node.bus.shutdown()
+            except Exception:
+                pass
+        plant_bus.shutdown()
+        injector.shutdown()
+        log_bus.shutdown()
+    read_back = sum(1 for _ in can.LogReader(str(log_path)))
+    if tmp is not None:
+        tmp.cleanup()
+    trace = plant.trace()
+    truth = plant.plant.truth()
+    metrics = stop_metrics(trace["time"], trace["slip"], trace["slip_target"], trace["vehicle_speed"],
+                           trace["distance"], dt=dt, stop_speed=scenario.stop_speed,
+                           surface_changes=scenario.surface_change_times, final_time=truth.time,
+                           final_distance=truth.distance, final_speed=truth.vehicle_speed, wall_time_s=wall)
+    stats = [plant_bus.stats, injector.stats] + [n.bus.stats for n in ecus if isinstance(n.bus, FaultyBus)]
+    row: dict[str, Any] = {
+        "name": case.name if case else "baseline",
+        "description": case.description if case else "no fault",
+        "detected": detected_at is not None if case else None,
+        "detection_time_s": (detected_at - first_event) if detected_at is not None and first_event is not None
+        else None,
+        "mode": worst.name if case else "ACTIVE",
+        "modes_seen": sorted(modes_seen),
+        "dtc": _dtc_names().get(last_dtc, str(last_dtc)),
+        "plant_reaction": ("valves de-energised" if plant.valve_timeouts else "none")
+        + (f", {sum(plant.health.errors.values())} receive errors" if sum(plant.health.errors.values()) else ""),
+        "detection_limit_s": 3 * _cycle_of(case),
+        "slip_mae": metrics.slip_mae,
+        "stop_distance_m": metrics.stop_distance_m,
+        "wheel_lock_s": metrics.wheel_lock_s,
+        "longest_lock_s": metrics.longest_lock_s,
+        "vehicle_stopped": metrics.vehicle_stopped,
+        "lost_frames": logged - read_back,
+        "logged_frames": read_back,
+        "forces_base_braking": case.forces_base_braking if case else False,
+        "injected": {k: sum(getattr(s, k) for s in stats)
+                     for k in ("dropped", "delayed", "duplicated", "corrupted", "altered", "injected")},
+        "ecu": {"mode": ecu.mode.name, "dtc": ecu.dtc, "fault_flags": ecu.fault_flags,
+                "errors": dict(ecu.health.errors), "exceptions": sum(n.exceptions for n in ecus)},
+        "plant": {"valve_timeouts": plant.valve_timeouts, "fault_flags": plant.fault_flags,
+                  "errors": dict(plant.health.errors), "exceptions": plant.exceptions},
+        "steps": metrics.steps,
+        "wall_time_s": wall,
+    }
+    return row
+
+
+def _cycle_of(case: Case | None) -> float:
+    """The cycle time of the message a case disturbs (PlantSensors for node restarts)."""
+    codec = default_codec()
+    names = [f.target for f in case.faults if f.kind in ("drop", "delay", "duplicate", "bad_crc", "frozen_counter",
+                                                          "stuck", "offset", "noise", "out_of_range")] if case else []
+    return max((codec.cycle_time(n) for n in names), default=codec.cycle_time("PlantSensors"))
+
+
+def _baseline_signature(ecu: Any, plant: Any) -> tuple:
+    """The fault-free signature (a freshly started node pair shows no errors)."""
+    return (0, 0, 0, 0, 0, 0, 0, False)
+
+
+def run_campaign(scenario: str, cases: list[Case] | None = None, *, dt: float = 1e-3,
+                 progress: Callable[[dict[str, Any]], None] | None = None, **kw: Any) -> dict[str, Any]:
+    cases = default_cases() if cases is None else cases
+    baseline = run_case(scenario, None, dt=dt, **kw)
+    if progress:
+        progress(baseline)
+    rows = []
+    for case in cases:
+        row = run_case(scenario, case, dt=dt, **kw)
+        row["slip_mae_vs_baseline"] = row["slip_mae"] - baseline["slip_mae"]
+        a, b = row["stop_distance_m"], baseline["stop_distance_m"]
+        row["stop_distance_vs_baseline_m"] = a - b if a == a and b == b else None
+        row["meets_targets"] = _meets_targets(row)
+        rows.append(row)
+        if progress:
+            progress(row)
+    return {"scenario": scenario, "dt": dt, "clock": "simulated (realtime protocol, deterministic)",
+            "baseline": baseline, "cases": rows}
+
+
+def _meets_targets(row: dict[str, Any]) -> bool:
+    """Stopped, detected within three cycle times (if detectable), no lock > 50 ms
+    unless the fault forces base braking, zero lost logged frames."""
+    ok = row["vehicle_stopped"] and row["lost_frames"] == 0
+    if not row["forces_base_braking"]:
+        ok = ok and row["longest_lock_s"] <= 0.05
+    return bool(ok and row["detected"] and (row["detection_time_s"] or 0.0) <= row["detection_limit_s"] + 1e-9)
+
+
+def _fmt(value: Any, digits: int = 4) -> str:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "—"
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, float):
+        return f"{value:.{digits}g}"
+    return str(value)
+
+
+def markdown(result: dict[str, Any]) -> str:
+    base = result["baseline"]
+    lines = [f"Fault campaign, scenario {result['scenario']}, dt = {result['dt'] * 1e3:g} ms, "
+             f"{result['clock']}. Baseline: slip MAE {base['slip_mae']:.5f}, stop {_fmt(base['stop_distance_m'])} m, "
+             f"lock {base['wheel_lock_s']:.3f} s.", "",
+             "| case | detected | detection ms | ECU mode | DTC | plant | slip MAE | stop m (Δ) | lock s (longest) | "
+             "stopped | lost frames | targets |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in result["cases"]:
+        det = "—" if r["detection_time_s"] is None else f"{r['detection_time_s'] * 1e3:.0f}"
+        delta = r.get("stop_distance_vs_baseline_m")
+        lines.append(f"| {r['name']} | {_fmt(r['detected'])} | {det} | {r['mode']} | {r['dtc']} | {r['plant_reaction']} | "
+                     f"{r['slip_mae']:.5f} | {_fmt(r['stop_distance_m'], 5)} ({'—' if delta is None else f'{delta:+.2f}'}) | "
+                     f"{r['wheel_lock_s']:.3f} ({r['longest_lock_s']:.3f}) | {_fmt(r['vehicle_stopped'])} | "
+                     f"{r['lost_frames']} | {'met' if r['meets_targets'] else 'NOT met'} |")
+    return "\n".join(lines) + "\n"
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("faults", help="run a fault-injection campaign on the rig's nodes",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("scenario", help="a scenario TOML file, or the name of a shipped one (paper, …)")
+    p.add_argument("--dt", type=float, default=1e-3, help="step, s (default 0.001)")
+    p.add_argument("--controller", default="ndo", help="controller (default ndo)")
+    p.add_argument("--gains", default="tuned", help="NDO gain preset: tuned (default) or paper")
+    p.add_argument("--case", action="append", metavar="NAME", help="run only this case (repeatable)")
+    p.add_argument("--json", metavar="FILE", help="write the cases and the baseline as JSON")
+    p.add_argument("--markdown", metavar="FILE", help="write the campaign table as Markdown")
+    p.add_argument("--log-dir", metavar="DIR", help="keep each case's BLF log here")
+    p.add_argument("-v", "--verbose", action="store_true", help="show the nodes' warnings (timeouts, FAILSAFE)")
+    p.set_defaults(func=_cmd_faults)
+
+
+def _cmd_faults(args: argparse.Namespace) -> int:
+    import logging
+
+    from .report import write_json
+
+    if not args.verbose:
+        logging.getLogger("abs_hil").setLevel(logging.ERROR)
+    cases = default_cases()
+    if args.case:
+        known = {c.name: c for c in cases}
+        unknown = [n for n in args.case if n not in known]
+        if unknown:
+            raise SystemExit(f"abs-hil faults: --case: expected one of {', '.join(known)}, but got {unknown}")
+        cases = [known[n] for n in args.case]
+    if args.log_dir:
+        Path(args.log_dir).mkdir(parents=True, exist_ok=True)
+
+    def progress(row: dict[str, Any]) -> None:
+        det = "—" if row["detection_time_s"] is None else f"{row['detection_time_s'] * 1e3:.0f} ms"
+        print(f"  {row['name']:<26} detected {_fmt(row['detected']):<4} {det:>6}  mode {row['mode']:<9} "
+              f"dtc {row['dtc']:<20} slip_mae {row['slip_mae']:.5f}  stop {_fmt(row['stop_distance_m'], 5):>7} m  "
+              f"lock {row['wheel_lock_s']:.3f} s  stopped {_fmt(row['vehicle_stopped'])}  lost {row['lost_frames']}",
+              flush=True)
+
+    print(f"abs-hil faults: {args.scenario}, {len(cases)} cases", flush=True)
+    result = run_campaign(args.scenario, cases, dt=args.dt, controller=args.controller, gains=args.gains,
+                          log_dir=args.log_dir, progress=progress)
+    if args.json:
+        write_json(args.json, result)
+    if args.markdown:
+        Path(args.markdown).write_text(markdown(result))
+    return 0

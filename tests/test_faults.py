@@ -1,0 +1,162 @@
+"""The fault injector at the bus boundary and the campaign's cases (short scenario)."""
+
+from __future__ import annotations
+
+import uuid
+from pathlib import Path
+
+import can
+import pytest
+
+from abs_common.codec import default_codec
+from abs_common.faultinject import Fault, FaultyBus, InjectorNode
+from abs_common.health import FrameStatus, ReceiveHealth
+from abs_hil.faults import Case, default_cases, markdown, run_campaign, run_case
+from abs_hil.sim import bus_quantisers, run_offline
+from ecu.registry import make_controller
+from plant_sim.scenario import load_scenario
+
+CODEC = default_codec()
+SHORT = str(Path(__file__).parent / "data" / "short.toml")
+READING = {"wheel_speed": 120.0, "chamber_pressure": 4e6, "vehicle_speed": 38.0}
+
+
+class Clock:
+    now = 0.0
+
+    def __call__(self):
+        return self.now
+
+
+@pytest.fixture
+def pair():
+    channel = f"inj-{uuid.uuid4().hex[:8]}-x"
+    tx = can.Bus(interface="virtual", channel=channel, ignore_config=True)
+    rx = can.Bus(interface="virtual", channel=channel, ignore_config=True)
+    yield tx, rx
+    tx.shutdown()
+    rx.shutdown()
+
+
+def send_sensors(bus, n, clock, start=0.0, **override):
+    for i in range(n):
+        clock.now = start + i * 1e-3
+        bus.send(CODEC.can_message("PlantSensors", CODEC.encode("PlantSensors", {**READING, **override}, i % 16)))
+        if isinstance(bus, FaultyBus):
+            bus.pump(clock.now)
+
+
+def received(rx):
+    out = []
+    while (m := rx.recv(0.0)) is not None:
+        out.append(m)
+    return out
+
+
+def statuses(msgs):
+    health = ReceiveHealth(CODEC, ("PlantSensors",))
+    return [health.accept(m, i * 1e-3)[0] for i, m in enumerate(msgs)], health
+
+
+def test_burst_drop_inside_the_window_only(pair):
+    tx, rx = pair
+    clock = Clock()
+    bus = FaultyBus(tx, [Fault("drop", 0.003, 0.006)], clock)
+    send_sensors(bus, 10, clock)
+    assert len(received(rx)) == 7 and bus.stats.dropped == 3 and bus.stats.first_event == 0.003
+
+
+def test_bad_crc_and_frozen_counter_are_what_health_sees(pair):
+    tx, rx = pair
+    clock = Clock()
+    send_sensors(FaultyBus(tx, [Fault("bad_crc", 0.0, 0.005)], clock), 10, clock)
+    got, health = statuses(received(rx))
+    assert got[:5] == [FrameStatus.BAD_CRC] * 5 and health.errors["bad_crc"] == 5
+    send_sensors(FaultyBus(tx, [Fault("frozen_counter", 0.0, 1.0)], clock), 5, clock)
+    got, health = statuses(received(rx))
+    assert got == [FrameStatus.FRESH] + [FrameStatus.REPEATED] * 4
+
+
+def test_signal_faults_keep_e2e_valid(pair):
+    tx, rx = pair
+    clock = Clock()
+    send_sensors(FaultyBus(tx, [Fault("offset", 0.0, 1.0, signal="wheel_speed", amount=10.0)], clock), 3, clock)
+    for msg in received(rx):
+        decoded = CODEC.decode_message(msg)
+        assert decoded.ok and decoded.values["wheel_speed"] == pytest.approx(130.0)
+    send_sensors(FaultyBus(tx, [Fault("out_of_range", 0.0, 1.0, signal="vehicle_speed")], clock), 2, clock)
+    for msg in received(rx):
+        decoded = CODEC.decode_message(msg)
+        assert decoded.crc_ok and not decoded.in_range
+
+
+def test_delay_holds_frames_until_due(pair):
+    tx, rx = pair
+    clock = Clock()
+    bus = FaultyBus(tx, [Fault("delay", 0.0, 1.0, delay=0.002)], clock)
+    send_sensors(bus, 1, clock)
+    assert received(rx) == []
+    bus.pump(0.002)
+    assert len(received(rx)) == 1
+
+
+def test_flood_and_rogue(pair):
+    tx, rx = pair
+    node = InjectorNode(tx, [Fault("flood", 0.0, 1.0, rate=5), Fault("rogue_valves", 0.0, 1.0)])
+    node.emit(0.0, 3)
+    msgs = received(rx)
+    assert len(msgs) == 6
+    rogue = [m for m in msgs if m.arbitration_id == CODEC.frame_id("ValveCommand")]
+    assert len(rogue) == 1 and CODEC.decode_message(rogue[0]).ok
+
+
+def test_unknown_fault_kind_is_a_config_error():
+    with pytest.raises(ValueError, match="kind"):
+        Fault("gremlins")
+
+
+# ---------------------------------------------------------------------------- campaign
+
+def test_fault_free_harness_equals_the_offline_quantised_run():
+    scenario = load_scenario(SHORT)
+    offline = run_offline(scenario, make_controller("ndo", delay=scenario.plant.delay), 1e-3,
+                          **bus_quantisers(CODEC))
+    row = run_case(SHORT, None)
+    assert row["steps"] == offline.metrics.steps
+    assert row["slip_mae"] == offline.metrics.slip_mae
+    assert row["lost_frames"] == 0 and row["logged_frames"] >= 2 * row["steps"]
+
+
+@pytest.mark.parametrize("case, mode, dtc", [
+    (Case("burst", "", (Fault("drop", 0.2, 0.22),)), "FAILSAFE", "sensor_timeout"),
+    (Case("crc", "", (Fault("bad_crc", 0.2, 0.25),)), "FAILSAFE", "sensor_timeout"),
+    (Case("frozen", "", (Fault("frozen_counter", 0.2, 0.25),)), "FAILSAFE", "sensor_timeout"),
+    (Case("one_bad", "", (Fault("bad_crc", 0.2, 0.2005),)), "DEGRADED", "sensor_invalid"),
+    (Case("oor", "", (Fault("out_of_range", 0.2, 0.21, signal="vehicle_speed"),)), "FAILSAFE", "sensor_timeout"),
+    (Case("rogue", "", (Fault("rogue_valves", 0.2, 0.21),)), "ACTIVE", "bus_fault"),
+    (Case("kill", "", kill_ecu=(0.2, 0.25)), "ACTIVE", "none"),
+    (Case("plant", "", restart_plant=(0.2, 0.22)), "FAILSAFE", ("sensor_timeout", "slip_target_timeout")),
+])
+def test_each_fault_is_detected_within_three_cycles_with_the_safe_reaction(case, mode, dtc):
+    row = run_case(SHORT, case)
+    assert row["detected"] and row["detection_time_s"] <= 3e-3 + 1e-9
+    assert row["mode"] == mode and row["dtc"] in ((dtc,) if isinstance(dtc, str) else dtc)
+    assert row["lost_frames"] == 0
+    if case.kill_ecu:
+        assert row["plant_reaction"].startswith("valves de-energised")
+
+
+def test_campaign_json_shape_and_markdown():
+    cases = [Case("loss", "10 %", (Fault("drop", 0.2, 0.4, probability=0.1),))]
+    result = run_campaign(SHORT, cases)
+    (row,) = result["cases"]
+    for key in ("name", "detected", "detection_time_s", "mode", "dtc", "slip_mae", "stop_distance_m",
+                "wheel_lock_s", "vehicle_stopped", "lost_frames"):
+        assert key in row
+    assert result["baseline"]["name"] == "baseline"
+    assert "| loss |" in markdown(result)
+
+
+def test_default_cases_have_unique_names():
+    names = [c.name for c in default_cases()]
+    assert len(names) == len(set(names)) >= 15

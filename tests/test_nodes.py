@@ -1,0 +1,462 @@
+"""The safe states of both nodes, on real python-can virtual buses (no mocks of python-can).
+
+A test bus on the same virtual channel plays the peer: it sends frames (good and
+bad) and reads what the node under test answers. The ECU is stepped frame by frame
+through the frame trigger's own reactions (``EcuNode.poll`` / ``idle``) on a test
+clock, or run in a thread on the real clock.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+import uuid
+from pathlib import Path
+
+import can
+import pytest
+
+from abs_common.codec import crc8_profile2, default_codec
+from abs_common.frames import AbsMode, ValveCommand
+from ecu.node import (DTC_INTERNAL_EXCEPTION, DTC_SENSOR_INVALID, DTC_SENSOR_TIMEOUT, FAULT_EXCEPTION,
+                      FAULT_SENSOR_E2E, FAULT_SENSOR_RANGE, FAULT_SENSOR_TIMEOUT, EcuConfig, EcuNode)
+from ecu.registry import make_controller
+from plant_sim.node import DEENERGISED, FAULT_COMMAND_TIMEOUT, MODE_DEENERGISED, PlantNode, PlantNodeConfig
+from plant_sim.scenario import load_scenario
+
+SHORT = str(Path(__file__).parent / "data" / "short.toml")
+CODEC = default_codec()
+READING = {"wheel_speed": 120.0, "chamber_pressure": 4e6, "vehicle_speed": 38.0}
+
+
+def vbus(channel: str) -> can.BusABC:
+    return can.Bus(interface="virtual", channel=channel, ignore_config=True)
+
+
+class Clock:
+    def __init__(self) -> None:
+        self.now = 0.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+@pytest.fixture
+def channel():
+    return f"test-{uuid.uuid4().hex[:8]}-x"
+
+
+@pytest.fixture
+def rig(channel):
+    """(ecu, peer bus, clock): an ECU on one virtual bus, the test's peer on another."""
+    clock = Clock()
+    peer = vbus(channel)
+    ecu = EcuNode(vbus(channel), make_controller("ndo"), EcuConfig(recovery_frames=10), clock=clock)
+    yield ecu, peer, clock
+    ecu.bus.shutdown()
+    peer.shutdown()
+
+
+def sensor_frame(counter: int, **override) -> can.Message:
+    return CODEC.can_message("PlantSensors", CODEC.encode("PlantSensors", {**READING, **override}, counter % 16))
+
+
+def corrupt(msg: can.Message) -> can.Message:
+    data = bytearray(msg.data)
+    data[0] ^= 0x5A
+    return can.Message(arbitration_id=msg.arbitration_id, data=bytes(data), is_extended_id=False)
+
+
+def deliver(ecu: EcuNode, clock: Clock, msg: can.Message | None, now: float) -> None:
+    """Send ``msg`` on the peer side and let the ECU react as its frame trigger does."""
+    clock.now = now
+    if msg is not None:
+        ecu.poll(ecu.bus.recv(1.0), now)
+    else:
+        ecu.idle(now)
+
+
+def commands(peer: can.BusABC) -> list[tuple[ValveCommand, int, int]]:
+    """Every ValveCommand the ECU sent so far: (command, counter, echo)."""
+    out = []
+    while (msg := peer.recv(0.0)) is not None:
+        if msg.arbitration_id == CODEC.frame_id("ValveCommand"):
+            decoded = CODEC.decode_message(msg)
+            assert decoded.ok
+            out.append((CODEC.valve_command(decoded), decoded.counter, decoded.values["sensor_counter_echo"]))
+    return out
+
+
+def status2(peer_frames: list[can.Message]) -> dict:
+    frames = [m for m in peer_frames if m.arbitration_id == CODEC.frame_id("EcuStatus2")]
+    return CODEC.decode_message(frames[-1]).values
+
+
+def feed(ecu, peer, clock, counters, start=0.0):
+    for i, counter in enumerate(counters):
+        peer.send(sensor_frame(counter))
+        deliver(ecu, clock, True, start + i * 1e-3)
+
+
+# ---------------------------------------------------------------------------- ECU
+
+def test_fresh_frames_give_active_commands_echoing_the_counter(rig):
+    ecu, peer, clock = rig
+    feed(ecu, peer, clock, range(5))
+    sent = commands(peer)
+    assert [c.mode for c, _, _ in sent] == [AbsMode.ACTIVE] * 5
+    assert [echo for _, _, echo in sent] == [0, 1, 2, 3, 4]
+    assert [counter for _, counter, _ in sent] == [0, 1, 2, 3, 4]
+    assert ecu.fault_flags == 0 and ecu.dtc == 0
+
+
+def test_one_bad_crc_frame_gives_a_degraded_step_on_the_last_valid_values(rig):
+    ecu, peer, clock = rig
+    feed(ecu, peer, clock, range(5))
+    commands(peer)
+    held = ecu.last_reading
+    peer.send(corrupt(sensor_frame(5)))
+    deliver(ecu, clock, True, 0.005)
+    (command, _, echo), = commands(peer)
+    assert command.mode is AbsMode.DEGRADED and ecu.mode is AbsMode.DEGRADED
+    assert echo == 4 and ecu.last_reading == held
+    assert ecu.health.errors["bad_crc"] == 1
+    assert ecu.fault_flags & FAULT_SENSOR_E2E and ecu.dtc == DTC_SENSOR_INVALID
+    feed(ecu, peer, clock, [6], start=0.006)                 # the next valid frame: ACTIVE again
+    (command, _, _), = commands(peer)
+    assert command.mode is AbsMode.ACTIVE and not ecu.fault_flags & FAULT_SENSOR_E2E
+    assert ecu.health.errors["skipped_counter"] == 1          # counter 5 never arrived valid
+
+
+def test_out_of_range_frame_is_flagged_and_degraded(rig):
+    ecu, peer, clock = rig
+    feed(ecu, peer, clock, range(3))
+    commands(peer)
+    data = bytearray(sensor_frame(3).data)
+    data[6] = data[7] = 0xFF                                   # vehicle_speed 655 m/s > DBC max
+    data[0] = crc8_profile2(bytes(data), CODEC.data_id("PlantSensors"))
+    peer.send(CODEC.can_message("PlantSensors", bytes(data)))
+    deliver(ecu, clock, True, 0.003)
+    (command, _, _), = commands(peer)
+    assert command.mode is AbsMode.DEGRADED
+    assert ecu.fault_flags & FAULT_SENSOR_RANGE and ecu.health.errors["out_of_range"] == 1
+
+
+def test_stale_sensors_give_failsafe_base_braking_and_a_dtc_then_recover_after_a_valid_run(rig):
+    ecu, peer, clock = rig
+    feed(ecu, peer, clock, range(5))                             # last valid at 4 ms
+    commands(peer)
+    deliver(ecu, clock, None, 0.0069)                            # 2.9 ms: not yet stale
+    assert commands(peer) == [] and ecu.mode is AbsMode.ACTIVE
+    deliver(ecu, clock, None, 0.0071)                            # 3.1 ms > 3 × 1 ms cycle
+    (command, _, _), = commands(peer)
+    assert (command.inlet_duty, command.outlet_duty, command.mode) == (1.0, 0.0, AbsMode.FAILSAFE)
+    assert ecu.mode is AbsMode.FAILSAFE and ecu.dtc == DTC_SENSOR_TIMEOUT
+    assert ecu.fault_flags & FAULT_SENSOR_TIMEOUT and ecu.health.errors["timeouts"] == 1
+    deliver(ecu, clock, None, 0.010)
+    assert commands(peer) == []                                  # base braking sent once, not every wake-up
+    feed(ecu, peer, clock, range(5, 14), start=0.020)            # 9 valid frames: still FAILSAFE
+    sent = commands(peer)
+    assert all((c.inlet_duty, c.outlet_duty, c.mode) == (1.0, 0.0, AbsMode.FAILSAFE) for c, _, _ in sent)
+    feed(ecu, peer, clock, [14], start=0.029)                    # the 10th: control again
+    (command, _, _), = commands(peer)
+    assert command.mode is AbsMode.ACTIVE and ecu.dtc == DTC_SENSOR_TIMEOUT   # the DTC stays: most recent
+
+
+def test_status_frame_reports_mode_dtc_and_counters(rig):
+    ecu, peer, clock = rig
+    feed(ecu, peer, clock, range(3))
+    peer.send(corrupt(sensor_frame(3)))
+    deliver(ecu, clock, True, 0.003)
+    peer.send(can.Message(arbitration_id=0x555, data=b"\x00\x01", is_extended_id=False))
+    deliver(ecu, clock, True, 0.0035)
+    deliver(ecu, clock, None, 0.0071)
+    for i in range(12):                                           # status goes out every 10 commands
+        peer.send(sensor_frame(10 + i))
+        deliver(ecu, clock, True, 0.0072 + i * 1e-4)
+    frames = []
+    while (m := peer.recv(0.0)) is not None:
+        frames.append(m)
+    values = status2(frames)
+    assert values["dtc"] == DTC_SENSOR_TIMEOUT
+    assert values["e2e_errors"] >= 2                              # the bad CRC and the out-of-order jump
+    assert values["unknown_frames"] == 1
+
+
+def test_a_gap_longer_than_the_timeout_enters_failsafe_even_if_the_loop_slept(rig):
+    ecu, peer, clock = rig
+    feed(ecu, peer, clock, range(3))
+    commands(peer)
+    feed(ecu, peer, clock, [3], start=0.010)                       # 8 ms later, no idle() in between
+    (command, _, _), = commands(peer)
+    assert command.mode is AbsMode.FAILSAFE and ecu.dtc == DTC_SENSOR_TIMEOUT
+
+
+class Exploding:
+    name = "exploding"
+
+    def __init__(self, bad) -> None:
+        self.inner = make_controller("ndo")
+        self.bad = bad
+        self.calls = 0
+
+    def step(self, measurement, dt):
+        self.calls += 1
+        if self.calls == 3:
+            if self.bad == "raise":
+                raise ZeroDivisionError("boom")
+            return ValveCommand(float("nan"), 0.0)
+        return self.inner.step(measurement, dt)
+
+    def diagnostics(self):
+        return self.inner.diagnostics()
+
+    def reset(self):
+        self.inner.reset()
+
+
+@pytest.mark.parametrize("bad", ["raise", "nan"])
+def test_an_exception_in_the_step_is_logged_and_answered_with_base_braking(channel, caplog, bad):
+    clock = Clock()
+    peer = vbus(channel)
+    ecu = EcuNode(vbus(channel), Exploding(bad), EcuConfig(), clock=clock)
+    try:
+        with caplog.at_level(logging.ERROR, logger="abs_hil.ecu"):
+            feed(ecu, peer, clock, range(4))
+        sent = commands(peer)
+        assert sent[2][0] == ValveCommand(1.0, 0.0, AbsMode.FAILSAFE)
+        assert ecu.exceptions == 1 and ecu.dtc == DTC_INTERNAL_EXCEPTION and ecu.fault_flags & FAULT_EXCEPTION
+        assert "controller step failed" in caplog.text and "step" in caplog.text
+    finally:
+        ecu.bus.shutdown()
+        peer.shutdown()
+
+
+def test_close_sends_base_braking(channel):
+    peer = vbus(channel)
+    with EcuNode(vbus(channel), make_controller("ndo"), EcuConfig()) as ecu:
+        pass
+    (command, _, _), = commands(peer)
+    assert command == ValveCommand(1.0, 0.0, AbsMode.FAILSAFE)
+    assert ecu.bus._is_shutdown
+    peer.shutdown()
+
+
+def test_ecu_thread_on_the_real_clock_goes_failsafe_within_the_timeout(channel):
+    peer = vbus(channel)
+    ecu = EcuNode(vbus(channel), make_controller("ndo"), EcuConfig())
+    stop = threading.Event()
+    thread = threading.Thread(target=ecu.run, args=(stop,), daemon=True)
+    thread.start()
+    try:
+        for i in range(20):
+            peer.send(sensor_frame(i))
+            time.sleep(0.001)
+        deadline = time.monotonic() + 2.0
+        got = []
+        while time.monotonic() < deadline:
+            msg = peer.recv(0.1)
+            if msg is not None and msg.arbitration_id == CODEC.frame_id("ValveCommand"):
+                command = CODEC.valve_command(CODEC.decode_message(msg))
+                got.append((time.monotonic(), command))
+                if command.mode is AbsMode.FAILSAFE:
+                    break
+        assert got[-1][1] == ValveCommand(1.0, 0.0, AbsMode.FAILSAFE)
+        assert ecu.dtc == DTC_SENSOR_TIMEOUT
+    finally:
+        stop.set()
+        thread.join(2)
+        ecu.close()
+        peer.shutdown()
+
+
+def test_ecu_loop_survives_a_failing_frame_logger(channel, caplog):
+    peer = vbus(channel)
+
+    def logger(msg):
+        raise OSError("disk full")
+
+    ecu = EcuNode(vbus(channel), make_controller("ndo"), EcuConfig(), clock=Clock(), on_frame=logger)
+    try:
+        peer.send(sensor_frame(0))
+        ecu.poll(ecu.bus.recv(1.0), 0.0)
+        assert ecu.exceptions == 1 and "frame logger failed" in caplog.text
+    finally:
+        ecu.bus.shutdown()
+        peer.shutdown()
+
+
+# -------------------------------------------------------------------------- plant
+
+@pytest.fixture
+def plant_rig(channel):
+    clock = Clock()
+    peer = vbus(channel)
+    plant = PlantNode(vbus(channel), load_scenario(SHORT), PlantNodeConfig(clock="realtime"), clock=clock)
+    yield plant, peer, clock
+    plant.close()
+    peer.shutdown()
+
+
+def valve_frame(counter: int, inlet: float, outlet: float, echo: int = 0) -> can.Message:
+    return CODEC.can_message("ValveCommand", CODEC.encode_valve_command(ValveCommand(inlet, outlet), counter, echo))
+
+
+def test_plant_applies_fresh_commands_and_deenergises_stale_ones(plant_rig):
+    plant, peer, clock = plant_rig
+    reading = plant.plant.reading()
+    applied = []
+    for step in range(8):
+        clock.now = step * 1e-3
+
+        def respond(step=step):
+            if step < 3:
+                peer.send(valve_frame(step, 0.2, 0.7))
+        reading = plant.exchange_step(step, reading, clock.now, respond)
+        applied.append(plant.trace()["inlet_valve_duty"][-1])
+    # Commands at 0..2 ms; stale once older than 3 ms (at 6 ms): inlet open, outlet closed.
+    trace = plant.trace()
+    assert list(trace["inlet_valve_duty"][:6]) == [0.2] * 6
+    assert list(trace["inlet_valve_duty"][6:]) == [1.0, 1.0]
+    assert list(trace["outlet_valve_duty"][6:]) == [0.0, 0.0]
+    assert plant.mode == MODE_DEENERGISED and plant.valve_timeouts == 1
+    assert plant.fault_flags & FAULT_COMMAND_TIMEOUT
+    assert plant.applied_command(0.0071) == DEENERGISED
+
+
+def test_plant_ignores_bad_command_frames_and_counts_them(plant_rig):
+    plant, peer, clock = plant_rig
+    reading = plant.plant.reading()
+
+    def respond():
+        peer.send(valve_frame(0, 0.3, 0.3))
+        peer.send(corrupt(valve_frame(1, 0.0, 1.0)))
+        peer.send(can.Message(arbitration_id=0x7FF, data=b"", is_extended_id=False))
+    plant.exchange_step(0, reading, 0.0, respond)
+    assert plant.command == ValveCommand(0.3, 0.3)
+    assert plant.health.errors["bad_crc"] == 1 and plant.health.errors["unknown_id"] == 1
+
+
+# ---------------------------------------------------------------- logs survive (processes)
+
+import json
+import signal
+import subprocess
+import sys
+
+from abs_hil.rig import open_transport
+
+_CRASHING_ECU = """
+import sys
+import ecu.__main__ as m
+from ecu.node import EcuNode
+original = EcuNode.run
+def run(self, stop, max_steps=None):
+    # Exceptions inside a step are caught at the loop boundary; this one escapes the node.
+    original(self, stop, max_steps=20)
+    raise RuntimeError("injected: an exception escaping the node")
+EcuNode.run = run
+sys.exit(m.main(sys.argv[1:]))
+"""
+
+
+def _ecu_process(transport, log, summary, crash=False):
+    args = [*transport.args, "--clock", "realtime", "--log", str(log), "--summary", str(summary)]
+    cmd = [sys.executable, "-c", _CRASHING_ECU, *args] if crash else [sys.executable, "-m", "ecu", *args]
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _wait_for_ecu(peer, proc, timeout=30.0):
+    """Send sensor frames until the ECU answers (it has started)."""
+    deadline = time.monotonic() + timeout
+    counter = 0
+    while time.monotonic() < deadline:
+        assert proc.poll() is None, proc.stderr.read()
+        peer.send(sensor_frame(counter))
+        counter += 1
+        msg = peer.recv(0.05)
+        while msg is not None:
+            if msg.arbitration_id == CODEC.frame_id("ValveCommand"):
+                return counter
+            msg = peer.recv(0.0)
+    raise AssertionError("the ECU did not answer")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("how, suffix", [("SIGTERM", ".blf"), ("SIGINT", ".asc"), ("exception", ".blf"),
+                                         ("peer SIGKILL", ".log")])
+def test_ecu_log_survives(tmp_path, how, suffix):
+    """Every frame the ECU received is in its log, readable by python-can to the last one."""
+    log, summary = tmp_path / f"ecu{suffix}", tmp_path / "ecu.json"
+    with open_transport(prefer="remote") as transport:
+        peer = can.Bus(**transport.config, ignore_config=True)
+        plant = None
+        try:
+            proc = _ecu_process(transport, log, summary, crash=how == "exception")
+            sent = _wait_for_ecu(peer, proc)
+            if how == "peer SIGKILL":
+                plant = subprocess.Popen([sys.executable, "-m", "plant_sim", SHORT, *transport.args, "--clock",
+                                          "realtime"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+                time.sleep(3.0)                      # the plant runs against the ECU for a while
+                plant.send_signal(signal.SIGKILL)
+                plant.wait(10)
+                time.sleep(0.3)
+            else:
+                deadline = time.monotonic() + 20.0
+                i = 0
+                while (i < 200 or how == "exception") and proc.poll() is None and time.monotonic() < deadline:
+                    peer.send(sensor_frame(sent + i))           # the crashing ECU stops after 20 steps
+                    i += 1
+                    time.sleep(0.0005)
+            time.sleep(0.3)
+            if how in ("SIGTERM", "SIGINT", "peer SIGKILL"):
+                proc.send_signal(signal.SIGTERM if how != "SIGINT" else signal.SIGINT)
+            code = proc.wait(20)
+            stderr = proc.stderr.read()
+        finally:
+            peer.shutdown()
+            if plant is not None and plant.poll() is None:
+                plant.kill()
+    if how == "exception":
+        assert code != 0 and "injected" in stderr
+    else:
+        assert code == 0, stderr
+    frames = list(can.LogReader(str(log)))
+    received = json.loads(summary.read_text())["frames"]
+    assert len(frames) == sum(received.values()) > 0
+    assert frames[-1].arbitration_id in CODEC.frame_ids.values()
+
+
+@pytest.mark.slow
+def test_ecu_sigkilled_and_restarted_during_a_realtime_stop(tmp_path):
+    """Two real processes: the ECU is SIGKILLed mid-stop (no safe command is sent), the
+    plant de-energises its valves within the command timeout, a new ECU takes over."""
+    with open_transport(prefer="remote") as transport:
+        ecu_args = [sys.executable, "-m", "ecu", *transport.args, "--clock", "realtime"]
+        first = subprocess.Popen(ecu_args, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        plant = subprocess.Popen([sys.executable, "-m", "plant_sim", "paper", *transport.args, "--clock", "realtime",
+                                  "--summary", str(tmp_path / "plant.json"), "--trace", str(tmp_path / "t.npz")],
+                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        second = None
+        try:
+            time.sleep(4.0)                 # start-up (imports) plus about a second of the stop
+            first.send_signal(signal.SIGKILL)
+            first.wait(10)
+            second = subprocess.Popen(ecu_args, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+            assert plant.wait(60) == 0
+        finally:
+            for proc in (first, second, plant):
+                if proc is not None and proc.poll() is None:
+                    proc.send_signal(signal.SIGTERM)
+                    proc.wait(10)
+    summary = json.loads((tmp_path / "plant.json").read_text())
+    assert summary["valve_timeouts"] >= 1                      # de-energised while no ECU was there
+    import numpy as np
+
+    trace = np.load(tmp_path / "t.npz")
+    modes = trace["mode"]
+    off = np.flatnonzero(modes == int(AbsMode.FAILSAFE))      # de-energised steps (recorded as FAILSAFE)
+    assert off.size > 0
+    assert (modes[off[0]:] == int(AbsMode.ACTIVE)).sum() > 100  # after it, the second ECU controlled again
+    assert float(trace["final"][2]) < 1.0                       # the vehicle stopped
