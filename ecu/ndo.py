@@ -33,23 +33,46 @@ Equations (signs restored; ../shared/reference/model-and-controller.md):
     f2(x3) = −A/(m_c·C_f)·x3
     z2 < 0: inlet duty = u_t/g2(x2), outlet 0;  z2 > 0: inlet 0, outlet = −u_t/g3(x2)
 
-Discretisation (docs/design-decisions.md says why):
+What the two observers converge to (from the equations above, with the plant's
+x1' = Fw + g1·x2(t−T), Fw = μ·F_z·Φ/J + d1, and the compensator's w' = −(n1/n2)·w
++ g1·(x2(t−T) − x2)): z1' = Fw − ω_opt' + g1·x2 + n1·s, so
+
+    D̂1' = ς1·(Fw − ω_opt' − θ̂ᵀR − γ1·D̂1)
+
+— the delay drops out, and γ1·D̂1 + θ̂ᵀR tracks Fw − ω_opt' at the rate ς1·γ1
+(s⁻¹). Likewise γ2·D̂2 tracks d2 plus the error of f2(x3) at ς2·γ2. Only the
+products ς1·γ1 and ς2·γ2 shape the closed loop, so the tuning keeps γ1, γ2 at the
+printed values and moves ς1, ς2 (docs/controller-tuning.md).
+
+Discretisation and guards (docs/design-decisions.md, docs/controller-tuning.md):
 
 - s: exact exponential update with the pressure difference held over the step; |s| < 1.
 - ᾱ1: exact exponential update (τ = 0.1 ms is far below any practical step, so
   forward Euler would be unstable); ᾱ1' is the filter's increment over the step / dt.
-- r̂1, r̂2, θ̂: forward Euler (their rates are ≤ a few hundred s⁻¹, stable for dt ≤ 5 ms).
+- r̂1, r̂2, θ̂: forward Euler (with the tuned gains their own rates are ς1·γ1 = 24 s⁻¹,
+  ς2·γ2 = 100 s⁻¹ and η·c = 0.6 s⁻¹: stable for dt < 20 ms).
 - x3: a model copy of the caliper (x3, x4) driven by measured x2 with a first-order
   hold, discretised exactly; or f2(x3) is left to NDO 2 (``x3_estimate = "ndo"``).
 - NDO 2 is fed the u_t realised after allocation and clipping (no windup of D̂2).
-- Guards: v is floored at ``min_speed`` in slip; g3(x2) uses x2 ≥ ``min_pressure``;
-  g2 uses p0 − x2 ≥ ``min_pressure``.
+- Inputs are clipped to the physical ranges (ω, v ≥ 0, x2 ∈ [0, p0], λ_opt ∈ [0, 0.95],
+  ω ≤ ``max_wheel_speed``, v ≤ ``max_speed``) before anything else, NaN included, so the
+  duties are in [0, 1] and the state stays finite for any input.
+- v is floored at ``min_speed`` in the slip; g3(x2) uses x2 ≥ ``min_pressure``; g2 uses
+  p0 − x2 ≥ ``min_pressure``.
+- Low-speed margin: below ``low_speed`` (m/s) the slip target is lowered linearly in v
+  to (1 − ``low_speed_margin``)·λ_opt at standstill. The paper's wet target (0.08)
+  lies 0.008 below the friction peak (0.088), where the steady pressure is within
+  0.2 % of the pressure that locks the wheel; the slip dynamics speed up as 1/v, and
+  below a few m/s a ripple that pushes λ past the peak locks the wheel before a
+  20 ms delay lets any feedback act. ``low_speed = 0`` switches the margin off (the
+  ``paper`` preset).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, fields, replace
+from operator import mul as _mul
 from typing import Any, Mapping
 
 import numpy as np
@@ -70,11 +93,14 @@ class NdoParams:
 
     k1, k2: surface gains (1/s). gamma1, gamma2 (γ1, γ2): disturbance weights.
     varsigma1, varsigma2 (ς1, ς2): NDO gains. eta (η), c: adaptive law rate and
-    leakage. n1 (1/s·rad/s… see eq. 8), n2 (rad/s): delay compensator. tau (τ, s):
-    command filter. rbf_nodes (M), rbf_width: the Gaussian network on ψ = λ with
-    centres evenly spaced on [−1, 1]. model: the nominal plant the controller knows.
+    leakage. n1 (rad/s²), n2 (rad/s): delay compensator; n1/n2 (s⁻¹) is the rate at
+    which its correction w = n2·tanh ζ leaks, n2 bounds |w|. tau (τ, s): command
+    filter. rbf_nodes (M), rbf_width: the Gaussian network on ψ = λ with centres
+    evenly spaced on [−1, 1]. model: the nominal plant the controller knows.
     delay: the known T(t). x3_estimate: "model" (a model copy driven by measured x2)
-    or "ndo" (f2(x3) = 0, left to NDO 2). min_speed (m/s) and min_pressure (Pa): guards.
+    or "ndo" (f2(x3) = 0, left to NDO 2). min_speed (m/s) and min_pressure (Pa):
+    guards. low_speed (m/s, 0 = off) and low_speed_margin (–): the low-speed slip
+    margin. max_wheel_speed (rad/s) and max_speed (m/s): input clipping.
     """
 
     k1: float = 110.0
@@ -93,6 +119,10 @@ class NdoParams:
     x3_estimate: str = "model"
     min_speed: float = 0.5
     min_pressure: float = 1e3
+    low_speed: float = 0.0
+    low_speed_margin: float = 0.0
+    max_wheel_speed: float = 1000.0
+    max_speed: float = 100.0
     model: ModelParams = NOMINAL
     delay: DelaySchedule = PAPER_DELAY
 
@@ -103,6 +133,10 @@ class NdoParams:
             raise ConfigError("rbf_nodes", "an integer in [1, 64]", self.rbf_nodes)
         if self.x3_estimate not in X3_ESTIMATES:
             raise ConfigError("x3_estimate", f"one of {', '.join(X3_ESTIMATES)}", self.x3_estimate)
+        if not isinstance(self.model, ModelParams):
+            raise ConfigError("model", "a ModelParams", self.model)
+        if not isinstance(self.delay, DelaySchedule):
+            raise ConfigError("delay", "a DelaySchedule", self.delay)
 
     def with_values(self, values: Mapping[str, Any], *, source: str | None = None) -> "NdoParams":
         """A copy with the given fields changed; unknown keys raise ConfigError."""
@@ -121,17 +155,24 @@ _RANGES: dict[str, tuple[float, float]] = {
     "varsigma1": (0.0, 1e4), "varsigma2": (0.0, 1e4), "eta": (0.0, 1e6), "c": (0.0, 100.0),
     "n1": (0.0, 1e6), "n2": (0.0, 1e6), "tau": (0.0, 1.0), "rbf_width": (0.0, 10.0),
     "min_speed": (0.0, 10.0), "min_pressure": (0.0, 1e6),
+    "low_speed": (0.0, 50.0), "low_speed_margin": (0.0, 0.9),
+    "max_wheel_speed": (0.0, 1e4), "max_speed": (0.0, 1e3),
 }
-_CLOSED = {"gamma1", "gamma2", "varsigma1", "varsigma2", "eta", "c", "min_pressure"}
+_CLOSED = {"gamma1", "gamma2", "varsigma1", "varsigma2", "eta", "c", "low_speed", "low_speed_margin"}
 
-# The gains printed in Section 4 of the paper.
+# The gains printed in Section 4 of the paper (no low-speed margin).
 PAPER_GAINS = NdoParams()
 
-# The default: the paper's gains with the delay compensator's leak n1/n2 raised
-# from 1 s⁻¹ so that z1 → 0 also brings ω to ω_opt (docs/design-decisions.md).
-TUNED_GAINS = replace(PAPER_GAINS, n1=1400.0)
+# The default (docs/controller-tuning.md): the printed gains except a pressure loop and
+# NDO 2 fast enough for the 1.5–9 Hz d2 (k2, ς2), NDO 1 at ς1·γ1 = 24 s⁻¹, the delay
+# compensator's leak n1/n2 = 40 s⁻¹, f2(x3) left to NDO 2, and the low-speed slip margin.
+TUNED_GAINS = replace(PAPER_GAINS, k2=300.0, varsigma1=8.0, varsigma2=100.0, n1=2800.0,
+                      x3_estimate="ndo", low_speed=5.0, low_speed_margin=0.2)
 
 PRESETS: dict[str, NdoParams] = {"tuned": TUNED_GAINS, "paper": PAPER_GAINS}
+
+_S_LIMIT = 1.0 - 1e-9
+_MAX_SLIP_TARGET = 0.95
 
 
 class NdoController:
@@ -146,20 +187,16 @@ class NdoController:
     def __init__(self, params: NdoParams = TUNED_GAINS) -> None:
         self.params = params
         p = params.model
-        self._g1 = -p.brake_gain / p.wheel_inertia
-        self._inlet_gain = p.inlet_gain
-        self._outlet_gain = p.outlet_gain
-        self._p0 = p.supply_pressure
-        self._f2_gain = -p.piston_area / (p.caliper_mass * p.chamber_compliance)
-        self._radius = p.wheel_radius
         nodes = params.rbf_nodes
         self._centres = tuple(-1.0 + 2.0 * i / (nodes - 1) for i in range(nodes)) if nodes > 1 else (0.0,)
         self._inv_two_width_sq = 1.0 / (2.0 * params.rbf_width ** 2)
-        self._discrete_dt = -1.0
+        self._g1 = -p.brake_gain / p.wheel_inertia
+        self._f2_gain = -p.piston_area / (p.caliper_mass * p.chamber_compliance)
         self.reset()
 
     # -- state -------------------------------------------------------------------------
     def reset(self) -> None:
+        """Forget all state; the next step starts a new stop at t = 0."""
         self.time = 0.0
         self._s = 0.0                       # tanh ζ
         self._r1 = 0.0                      # r̂1
@@ -171,7 +208,9 @@ class NdoController:
         self._last_x2: float | None = None
         self._history: list[float] = []     # measured x2 at each step (a ring buffer)
         self._history_head = 0
+        self._discrete_dt = -1.0            # rebuild the history and the constants on the next step
         self._steps = 0
+        self.delayed_pressure = math.nan    # x2(t − T(t)) as used by the last step, Pa
         self._internals = (math.nan, math.nan, 0.0, 0.0, 0.0, 0.0)
 
     def diagnostics(self) -> ControllerDiagnostics:
@@ -182,12 +221,26 @@ class NdoController:
     def theta(self) -> tuple[float, ...]:
         return tuple(self._theta)
 
+    def regressor(self, psi: float) -> tuple[float, ...]:
+        """R(ψ): the Gaussian nodes at ψ (ψ = λ, clipped to [0, 1] by ``step``)."""
+        k = self._inv_two_width_sq
+        return tuple(math.exp(-(psi - c) * (psi - c) * k) for c in self._centres)
+
+    @property
+    def compensator(self) -> float:
+        """w = n2·tanh ζ, rad/s: the delay compensator's correction in z1."""
+        return self.params.n2 * self._s
+
     # -- set-up per dt (not on the hot path after the first step) ----------------------
     def _prepare(self, dt: float) -> None:
+        if not (dt > 0.0) or not math.isfinite(dt):
+            raise ConfigError("dt", "a finite step > 0 s", dt)
         prm = self.params
         p = prm.model
         self._discrete_dt = dt
+        self._inv_dt = 1.0 / dt
         self._s_decay = math.exp(-prm.n1 / prm.n2 * dt)
+        self._s_gain = (1.0 - self._s_decay) * self._g1 / prm.n1
         self._filter_decay = math.exp(-dt / prm.tau)
         f = np.array([[-p.caliper_damping / p.caliper_mass, -p.caliper_stiffness], [1.0 / p.caliper_mass, 0.0]])
         g = np.array([[p.piston_area], [0.0]])
@@ -198,124 +251,139 @@ class NdoController:
         fill = self._history[self._history_head - 1] if self._history else 0.0
         self._history = [fill] * length
         self._history_head = 0
-
-    def _delayed_pressure(self, dt: float) -> float:
-        """x2(t − T(t)) from the ring buffer, linear interpolation; before start, the first sample."""
-        delay_steps = self.params.delay.at(self.time) / dt
-        if delay_steps > self._steps:
-            delay_steps = float(self._steps)
-        whole = int(delay_steps)
-        frac = delay_steps - whole
-        hist = self._history
-        n = len(hist)
-        newest = self._history_head - 1       # index of x2 at the current step
-        a = hist[(newest - whole) % n]
-        if frac == 0.0:
-            return a
-        b = hist[(newest - whole - 1) % n]
-        return a + (b - a) * frac
+        # The constants of the hot path, unpacked in one go by step().
+        self._consts = (
+            prm.k1, prm.k2, prm.gamma1, prm.gamma2, prm.varsigma1, prm.varsigma2,
+            prm.eta * dt, prm.c, prm.n1, prm.n2, self._g1, p.wheel_radius,
+            p.supply_pressure, p.inlet_gain, p.outlet_gain, prm.min_pressure, prm.min_speed,
+            prm.max_wheel_speed, prm.max_speed, prm.low_speed, prm.low_speed_margin,
+            prm.x3_estimate == "model", self._f2_gain,
+            prm.delay.mean, prm.delay.amplitude, 2.0 * math.pi * prm.delay.frequency,
+            self._inv_dt, self._s_decay, self._s_gain, self._filter_decay,
+            self._centres, self._inv_two_width_sq,
+        )
 
     # -- the step ------------------------------------------------------------------------
     def step(self, measurement: ControllerInput, dt: float) -> ValveCommand:
         """One control step: measurement at t_k → valve duties held over [t_k, t_k + dt).
 
         Exact exponential updates for s, ᾱ1 and the caliper model copy (any dt);
-        forward Euler for r̂1, r̂2, θ̂ (dt ≤ 5 ms with the default gains).
+        forward Euler for r̂1, r̂2, θ̂.
         """
         if dt != self._discrete_dt:
             self._prepare(dt)
-        prm = self.params
+        (k1, k2, gamma1, gamma2, vs1, vs2, eta_dt, leak, n1, n2, g1, radius,
+         p0, inlet_gain, outlet_gain, min_p, min_speed, max_w, max_v, low_speed, low_margin,
+         model_x3, f2_gain, delay_mean, delay_amp, delay_omega,
+         inv_dt, s_decay, s_gain, filter_decay, centres, k_rbf) = self._consts
+
+        # Inputs clipped to their physical ranges (NaN → the lower bound).
         x1 = measurement.wheel_speed
+        x1 = x1 if x1 > 0.0 else 0.0
+        x1 = x1 if x1 < max_w else max_w
         x2 = measurement.chamber_pressure
+        x2 = x2 if x2 > 0.0 else 0.0
+        x2 = x2 if x2 < p0 else p0
         v = measurement.vehicle_speed
+        v = v if v > 0.0 else 0.0
+        v = v if v < max_v else max_v
         slip_target = measurement.slip_target
-        g1 = self._g1
-        n1 = prm.n1
-        n2 = prm.n2
+        slip_target = slip_target if slip_target > 0.0 else 0.0
+        slip_target = slip_target if slip_target < _MAX_SLIP_TARGET else _MAX_SLIP_TARGET
+        if v < low_speed:
+            slip_target *= 1.0 - low_margin * (1.0 - v / low_speed)
 
         # Own history of measured x2, for x2(t − T).
         hist = self._history
-        hist[self._history_head] = x2
-        self._history_head = (self._history_head + 1) % len(hist)
-        x2_delayed = self._delayed_pressure(dt)
+        head = self._history_head
+        hist[head] = x2
+        head += 1
+        self._history_head = head if head < len(hist) else 0
+        # x2(t − T(t)), linear interpolation; before the start, the first sample.
+        delay_steps = (delay_mean + delay_amp * math.sin(delay_omega * self.time)) * inv_dt
+        steps = self._steps
+        if delay_steps > steps:
+            delay_steps = float(steps)
+        whole = int(delay_steps)
+        frac = delay_steps - whole
+        n = len(hist)
+        a = hist[(head - 1 - whole) % n]        # head − 1: x2 at this step
+        x2_delayed = a + (hist[(head - 2 - whole) % n] - a) * frac if frac else a
+        self.delayed_pressure = x2_delayed
 
         # Caliper model copy (x3, x4) driven by measured x2 with a first-order hold.
-        if prm.x3_estimate == "model":
-            last = x2 if self._last_x2 is None else self._last_x2
+        last = self._last_x2
+        if last is None:
+            last = x2
+        self._last_x2 = x2
+        if model_x3:
             p00, p01, p10, p11, g00, g10, h00, h10 = self._caliper
             du = x2 - last
-            x3 = p00 * self._x3 + p01 * self._x4 + g00 * last + h00 * du
-            x4 = p10 * self._x3 + p11 * self._x4 + g10 * last + h10 * du
-            self._x3, self._x4 = x3, x4
-            f2 = self._f2_gain * x3
+            x3_old = self._x3
+            x4_old = self._x4
+            x3 = p00 * x3_old + p01 * x4_old + g00 * last + h00 * du
+            self._x4 = p10 * x3_old + p11 * x4_old + g10 * last + h10 * du
+            self._x3 = x3
+            f2 = f2_gain * x3
         else:
             f2 = 0.0
-        self._last_x2 = x2
 
         # Reference and surface 1.
-        radius = self._radius
-        speed = v if v > prm.min_speed else prm.min_speed
         wheel_speed_target = (1.0 - slip_target) * v / radius
         s = self._s
         z1 = x1 - wheel_speed_target - n2 * s
 
-        # RBF regressor on ψ = λ (slip in [0, 1]).
-        psi = (v - radius * x1) / speed
+        # RBF regressor on ψ = λ (slip in [0, 1]) and the network's output θ̂ᵀR.
+        psi = (v - radius * x1) / (v if v > min_speed else min_speed)
         psi = 0.0 if psi < 0.0 else (1.0 if psi > 1.0 else psi)
-        k = self._inv_two_width_sq
-        regressor = [math.exp(-(psi - c) * (psi - c) * k) for c in self._centres]
+        exp = math.exp
+        regressor = [exp(-(psi - c) * (psi - c) * k_rbf) for c in centres]
         theta = self._theta
-        approx = 0.0
-        for w, r in zip(theta, regressor):
-            approx += w * r
+        approx = sum(map(_mul, theta, regressor))
 
         # NDO 1 and the virtual pressure command.
-        d1_hat = self._r1 + prm.varsigma1 * z1
-        alpha1 = (-prm.k1 * z1 - approx - prm.gamma1 * d1_hat - n1 * s) / g1
+        d1_hat = self._r1 + vs1 * z1
+        alpha1 = (-k1 * z1 - approx - gamma1 * d1_hat - n1 * s) / g1
 
         # Command filter (exact), its derivative as the discrete increment.
-        alpha_bar_old = alpha1 if self._alpha_bar is None else self._alpha_bar
-        alpha_bar = alpha1 + (alpha_bar_old - alpha1) * self._filter_decay
-        alpha_bar_rate = (alpha_bar - alpha_bar_old) / dt
+        alpha_bar_old = self._alpha_bar
+        if alpha_bar_old is None:
+            alpha_bar_old = alpha1
+        alpha_bar = alpha1 + (alpha_bar_old - alpha1) * filter_decay
+        alpha_bar_rate = (alpha_bar - alpha_bar_old) * inv_dt
         self._alpha_bar = alpha_bar
 
         # Surface 2, NDO 2, total input.
         z2 = x2 - alpha_bar
-        d2_hat = self._r2 + prm.varsigma2 * z2
-        u_total = -prm.k2 * z2 - f2 - prm.gamma2 * d2_hat - g1 * z1 + alpha_bar_rate
+        d2_hat = self._r2 + vs2 * z2
+        u_total = -k2 * z2 - f2 - gamma2 * d2_hat - g1 * z1 + alpha_bar_rate
 
-        # Allocation to the valves (eq. 28), then clip to [0, 1].
-        min_p = prm.min_pressure
+        # Allocation to the valves (eq. 28), then clip to [0, 1] (NaN → 0).
         inlet = outlet = 0.0
         if z2 < 0.0:
-            head = self._p0 - x2
-            g2 = self._inlet_gain * math.sqrt(head if head > min_p else min_p)
+            head_p = p0 - x2
+            g2 = inlet_gain * math.sqrt(head_p if head_p > min_p else min_p)
             inlet = u_total / g2
-            inlet = 0.0 if inlet < 0.0 else (1.0 if inlet > 1.0 else inlet)
+            inlet = (inlet if inlet < 1.0 else 1.0) if inlet > 0.0 else 0.0
             realised = g2 * inlet
         elif z2 > 0.0:
-            g3 = self._outlet_gain * math.sqrt(x2 if x2 > min_p else min_p)
+            g3 = outlet_gain * math.sqrt(x2 if x2 > min_p else min_p)
             outlet = -u_total / g3
-            outlet = 0.0 if outlet < 0.0 else (1.0 if outlet > 1.0 else outlet)
+            outlet = (outlet if outlet < 1.0 else 1.0) if outlet > 0.0 else 0.0
             realised = -g3 * outlet
         else:
             realised = 0.0
 
         # Integrate the slow states to the next step.
-        self._r1 += dt * (-prm.varsigma1 * (approx + g1 * x2 + prm.gamma1 * d1_hat + n1 * s))
-        self._r2 += dt * (-prm.varsigma2 * (f2 + realised + prm.gamma2 * d2_hat - alpha_bar_rate))
-        rate = prm.eta * dt
-        leak = prm.c
-        for i, r in enumerate(regressor):
-            theta[i] += rate * (r * z1 - leak * theta[i])
-        decay = self._s_decay
-        s = decay * s + (1.0 - decay) * g1 * (x2_delayed - x2) / n1
+        self._r1 -= dt * vs1 * (approx + g1 * x2 + gamma1 * d1_hat + n1 * s)
+        self._r2 -= dt * vs2 * (f2 + realised + gamma2 * d2_hat - alpha_bar_rate)
+        gain = eta_dt * z1
+        keep = 1.0 - eta_dt * leak
+        self._theta = [keep * w + gain * r for w, r in zip(theta, regressor)]
+        s = s_decay * s + s_gain * (x2_delayed - x2)
         self._s = s if -_S_LIMIT < s < _S_LIMIT else math.copysign(_S_LIMIT, s)
 
-        self.time += dt
         self._steps += 1
+        self.time += dt
         self._internals = (wheel_speed_target, alpha_bar, z1, z2, d1_hat, d2_hat)
         return ValveCommand(inlet, outlet, AbsMode.ACTIVE)
-
-
-_S_LIMIT = 1.0 - 1e-9
