@@ -65,6 +65,12 @@ def columns_from_log(path: str | Path, *, dt: float | None = None) -> dict[str, 
     sensors = log.get("PlantSensors")
     if sensors is None or sensors["timestamp"].size == 0:
         raise ValueError(f"{path}: no PlantSensors frames in the log")
+    counter = sensors.get("PlantSensors_Counter")
+    if counter is not None and counter.size > 1:
+        # A re-sent frame (the same alive counter again: the lockstep plant asking once
+        # more) carries the same step: keep the first of each run.
+        keep = np.concatenate(([True], np.diff(counter) != 0))
+        sensors = {k: v[keep] for k, v in sensors.items()}
     t_abs = sensors["timestamp"]
     t0 = t_abs[0]
     cols: dict[str, Any] = {"time": t_abs - t0 if dt is None else np.arange(t_abs.size) * dt}
