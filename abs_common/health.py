@@ -34,16 +34,19 @@ class ReceiveHealth:
     """Counts what arrives, per message and per kind of error.
 
     ``receives``: the names of the messages this node consumes (others are counted
-    as ``not_for_us``, never as errors). ``max_delta``: the largest counter step
+    as ``not_for_us``, never as errors). ``step``: the node's step, s, when longer than
+    a message's cycle time (the rig at dt > 1 ms). ``max_delta``: the largest counter step
     accepted as fresh (AUTOSAR's MaxDeltaCounter).
     """
 
     def __init__(self, codec: Codec, receives: Iterable[str], *, timeout_cycles: float = 3.0,
-                 max_delta: int = 3) -> None:
+                 max_delta: int = 3, step: float | None = None) -> None:
         self.codec = codec
         self.receives = frozenset(receives)
         self.max_delta = max_delta
-        self.timeout = {name: timeout_cycles * codec.cycle_time(name) for name in self.receives}
+        # A message sent "every step" (GenMsgCycleTime = the 1 ms design step) comes once
+        # per ``step`` when the rig runs at another step: its timeout follows the period.
+        self.timeout = {name: timeout_cycles * max(codec.cycle_time(name), step or 0.0) for name in self.receives}
         # A frame exactly ``timeout`` after the last valid one (timeout_cycles − 1 frames lost) is
         # on time: compare with a margin of a millionth of the timeout, so that a simulated
         # clock's rounding (0.004 − 0.001 > 0.003) cannot decide it.

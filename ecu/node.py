@@ -109,7 +109,7 @@ class EcuNode:
         self.codec = codec or default_codec()
         self.clock = clock
         self.on_frame = on_frame
-        self.health = ReceiveHealth(self.codec, ("PlantSensors", "SlipTarget"))
+        self.health = ReceiveHealth(self.codec, ("PlantSensors", "SlipTarget"), step=config.dt)
         self.sensor_timeout = self.health.timeout["PlantSensors"]
         self._sensors_id = self.codec.frame_id("PlantSensors")
         self._slip_id = self.codec.frame_id("SlipTarget")

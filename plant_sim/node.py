@@ -92,7 +92,7 @@ class PlantNode:
         self.codec = codec or default_codec()
         self.clock = clock
         self.plant = plant if plant is not None else Plant(scenario.plant)
-        self.health = ReceiveHealth(self.codec, ("ValveCommand",))
+        self.health = ReceiveHealth(self.codec, ("ValveCommand",), step=self.config.dt)
         self.command_timeout = self.health.timeout["ValveCommand"]
         self.hints = HintSender(self.codec.cycle_time("SlipTarget"))
         ids = self.codec.frame_ids
@@ -244,7 +244,10 @@ class PlantNode:
             self.mode = MODE_STOPPED
 
     def _await_command(self, echo: int, reading: SensorReading, stop: threading.Event) -> ValveCommand | None:
-        """Lockstep: wait for the command answering sensor counter ``echo``."""
+        """Lockstep: wait for the command answering sensor counter ``echo``, re-sending
+        the sensor frame every ``resend_after`` and giving up after ``peer_timeout``.
+        Both clocks run whether or not other frames keep arriving (a flood of unrelated
+        frames must not stall a lost frame's re-send)."""
         clock, recv = self.clock, self.bus.recv
         cfg = self.config
         sent = clock()
@@ -259,7 +262,6 @@ class PlantNode:
                     if got_echo == echo:
                         return command
                     self.stale_echoes += 1
-                continue
             if now - first > cfg.peer_timeout:
                 raise PeerMissing(f"no ValveCommand answered PlantSensors {echo} within "
                                   f"{cfg.peer_timeout:g} s: is the ECU running on this bus?")
@@ -395,7 +397,7 @@ class PlantNode:
         """What a restart of the plant process does to what it sends and receives: alive
         counters from 0, a new receive health monitor and hint sender, no held command.
         The emulated hydraulics and vehicle (``self.plant``) carry on, as hardware would."""
-        self.health = ReceiveHealth(self.codec, ("ValveCommand",))
+        self.health = ReceiveHealth(self.codec, ("ValveCommand",), step=self.config.dt)
         self.hints = HintSender(self.codec.cycle_time("SlipTarget"))
         self.sensor_counter = self._next_counter = self.slip_counter = 0
         self.command = DEENERGISED

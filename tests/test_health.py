@@ -111,3 +111,15 @@ def test_invalid_frames_do_not_refresh_the_timeout(codec, health):
 
 def test_every_error_kind_is_reported(health):
     assert set(health.summary()["errors"]) == set(ERROR_KINDS)
+
+
+def test_timeouts_follow_the_step_when_the_rig_runs_slower_than_the_dbc_cycle():
+    from abs_common.codec import default_codec
+    from abs_common.health import ReceiveHealth
+
+    codec = default_codec()
+    design = ReceiveHealth(codec, ("ValveCommand", "SlipTarget"))
+    slow = ReceiveHealth(codec, ("ValveCommand", "SlipTarget"), step=0.005)
+    assert design.timeout["ValveCommand"] == 3 * codec.cycle_time("ValveCommand")
+    assert slow.timeout["ValveCommand"] == 3 * 0.005          # one frame per 5 ms step
+    assert slow.timeout["SlipTarget"] == design.timeout["SlipTarget"]   # 10 ms cycle: unchanged
