@@ -44,6 +44,10 @@ class ValveCommand:
 # do on real hardware (inlet normally open, outlet normally closed).
 BASE_BRAKING = ValveCommand(inlet_duty=1.0, outlet_duty=0.0, mode=AbsMode.FAILSAFE)
 
+# Pressure hold: both valves closed, the ABS hold phase. The ECU's DEGRADED reaction
+# to stale sensor data, before it fails safe.
+PRESSURE_HOLD = ValveCommand(inlet_duty=0.0, outlet_duty=0.0, mode=AbsMode.DEGRADED)
+
 
 @dataclass(frozen=True, slots=True)
 class SlipTargetHint:

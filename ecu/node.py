@@ -29,7 +29,7 @@ import can
 
 from abs_common.codec import Codec, default_codec
 from abs_common.errors import CodecError
-from abs_common.frames import BASE_BRAKING, AbsMode, SensorReading, ValveCommand
+from abs_common.frames import BASE_BRAKING, PRESSURE_HOLD, AbsMode, SensorReading, ValveCommand
 from abs_common.health import FrameStatus, ReceiveHealth
 from abs_common.loop import FixedRateLoop, LoopStats
 from abs_common.params import PAPER_DELAY, DelaySchedule, require_range
@@ -65,7 +65,12 @@ class EcuConfig:
     (again every ``peer_timeout``). recovery_frames: valid frames needed to leave
     FAILSAFE. busy_wait: timer trigger's spin before each deadline, s. lockstep:
     the plant waits for each command, so wall-clock timeouts do not apply (the
-    frame trigger is implied); a missing plant is still reported.
+    frame trigger is implied); a missing plant is still reported. failsafe_after: s.
+    Sensor data older than their timeout (3 cycles) are detected at once (flag, DTC
+    sensor_timeout) and the ECU goes DEGRADED with both valves closed (pressure hold,
+    the ABS hold phase); older than ``failsafe_after`` it fails safe (FAILSAFE, base
+    braking, recovery after ``recovery_frames``). Short gaps from scheduling jitter on
+    an ordinary PC then cost a hold, not a hand-back to base braking.
     """
 
     dt: float = 1e-3
@@ -78,6 +83,7 @@ class EcuConfig:
     busy_wait: float = 0.0
     status_every: int = 10
     lockstep: bool = False
+    failsafe_after: float = 0.02
 
     def __post_init__(self) -> None:
         require_range("dt", self.dt, 0.0, 0.02, low_open=True)
@@ -89,6 +95,7 @@ class EcuConfig:
         require_range("default_slip_target", self.default_slip_target, 0.0, 1.0, low_open=True)
         require_range("peer_timeout", self.peer_timeout, 0.0, 3600.0, low_open=True)
         require_range("busy_wait", self.busy_wait, 0.0, self.dt)
+        require_range("failsafe_after", self.failsafe_after, 0.0, 10.0)
         if self.lockstep and self.trigger != "frame":
             from abs_common.errors import ConfigError
 
@@ -111,6 +118,8 @@ class EcuNode:
         self.on_frame = on_frame
         self.health = ReceiveHealth(self.codec, ("PlantSensors", "SlipTarget"), step=config.dt)
         self.sensor_timeout = self.health.timeout["PlantSensors"]
+        self._failsafe_after = max(config.failsafe_after, self.sensor_timeout) * (1.0 + 1e-6)
+        self._holding = False         # a pressure hold was sent for the current gap
         self._sensors_id = self.codec.frame_id("PlantSensors")
         self._slip_id = self.codec.frame_id("SlipTarget")
         self._valve_message = self.codec.message("ValveCommand")
@@ -199,8 +208,9 @@ class EcuNode:
             self._last_sensor_seen = now
             self.last_sensor_counter = decoded.counter
             if status is FrameStatus.FRESH:
-                if was_stale:
+                if was_stale and gap > self._failsafe_after:
                     self._enter_failsafe(gap)
+                self._holding = False
                 if self.health.errors["skipped_counter"] != skipped_before:
                     self.fault_flags |= FAULT_SENSOR_E2E     # frames were lost: flagged, the data are fresh
                 self.last_reading = self.codec.sensor_reading(decoded)
@@ -230,10 +240,12 @@ class EcuNode:
             self.write(self.update(now), now)
 
     def idle(self, now: float) -> None:
-        """The frame trigger's reaction to no frame: FAILSAFE (and base braking, once)
-        when the sensor data have gone stale."""
+        """The frame trigger's reaction to no frame: once the sensor data are stale, a
+        pressure hold (DEGRADED), then past ``failsafe_after`` FAILSAFE; each sent once."""
         if not self.config.lockstep and self.last_reading is not None \
                 and self.health.stale("PlantSensors", now) and self.mode is not AbsMode.FAILSAFE:
+            if self._holding and self.health.age("PlantSensors", now) <= self._failsafe_after:
+                return
             self.write(self.update(now), now)
 
     def _enter_failsafe(self, age: float) -> None:
@@ -281,11 +293,21 @@ class EcuNode:
                     self.dtc = DTC_SLIP_TARGET_TIMEOUT     # keep the last hint: it is a target, not a sensor
                 self.fault_flags |= FAULT_SLIP_TARGET_TIMEOUT
             if stale:
-                if self.last_reading is not None:
-                    self._enter_failsafe(self.health.age("PlantSensors", now))
+                age = self.health.age("PlantSensors", now)
                 self.fault_flags |= FAULT_SENSOR_TIMEOUT
                 self.valid_run = 0
-                command = BASE_BRAKING
+                if self.last_reading is None:
+                    command = BASE_BRAKING
+                elif self.mode is AbsMode.FAILSAFE or age > self._failsafe_after:
+                    self._enter_failsafe(age)
+                    command = BASE_BRAKING
+                else:
+                    if not self._holding:
+                        log.info("sensor data stale for %.1f ms: DEGRADED, pressure hold", age * 1e3)
+                    self.dtc = DTC_SENSOR_TIMEOUT
+                    self.mode = AbsMode.DEGRADED
+                    self._holding = True
+                    command = PRESSURE_HOLD
             elif self.mode is AbsMode.FAILSAFE and self.valid_run < cfg.recovery_frames:
                 command = BASE_BRAKING
             else:
@@ -371,7 +393,8 @@ class EcuNode:
             # Wake no later than the sensor timeout, so staleness is seen within it.
             wait = 0.05
             if not lockstep and self.last_reading is not None and self.mode is not AbsMode.FAILSAFE:
-                wait = min(wait, max(self.sensor_timeout - self.health.age("PlantSensors", clock()), 0.0) + 1e-4)
+                next_event = self._failsafe_after if self._holding else self.sensor_timeout
+                wait = min(wait, max(next_event - self.health.age("PlantSensors", clock()), 0.0) + 1e-4)
             msg = None
             try:
                 msg = recv(wait)

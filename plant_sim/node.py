@@ -63,6 +63,10 @@ class PlantNodeConfig:
     """dt: plant step, s. clock: lockstep or realtime. resend_after (lockstep): s
     before a sensor frame is sent again. peer_timeout: s without any answer before
     the run gives up (PeerMissing). busy_wait: realtime spin before each deadline, s.
+    deenergise_after: s. A command older than its timeout (3 cycles) is detected at
+    once (counted, flagged) and its duties held, as a solenoid driver holds its
+    output; older than ``deenergise_after`` the solenoids are de-energised (inlet
+    open, outlet closed), as the hydraulic unit's watchdog would. At least the timeout.
     """
 
     dt: float = 1e-3
@@ -70,6 +74,7 @@ class PlantNodeConfig:
     resend_after: float = 0.1
     peer_timeout: float = 10.0
     busy_wait: float = 0.0
+    deenergise_after: float = 0.02
 
     def __post_init__(self) -> None:
         require_range("dt", self.dt, 0.0, 0.02, low_open=True)
@@ -78,6 +83,7 @@ class PlantNodeConfig:
         require_range("resend_after", self.resend_after, 0.0, 60.0, low_open=True)
         require_range("peer_timeout", self.peer_timeout, 0.0, 3600.0, low_open=True)
         require_range("busy_wait", self.busy_wait, 0.0, self.dt)
+        require_range("deenergise_after", self.deenergise_after, 0.0, 10.0)
 
 
 class PlantNode:
@@ -353,18 +359,21 @@ class PlantNode:
             self._last_command_time = now
 
     def applied_command(self, now: float) -> ValveCommand:
-        """The held command, or DEENERGISED once it is older than its timeout (counted once)."""
+        """The command to apply now: the newest one; held (flagged, counted once) when
+        older than its timeout; DEENERGISED when older than ``deenergise_after``."""
         # The receive health's timeout test (3 cycles, a 1e-6 margin against clock rounding).
         if self.health.stale("ValveCommand", now):
-            if self.mode != MODE_DEENERGISED:
+            if not self.fault_flags & FAULT_COMMAND_TIMEOUT:
                 self.valve_timeouts += 1
                 self.fault_flags |= FAULT_COMMAND_TIMEOUT
-                log.warning("valve command stale for %.1f ms: solenoids de-energised",
-                            (now - self._last_command_time) * 1e3)
-            self.mode = MODE_DEENERGISED
-            return DEENERGISED
-        if self.mode == MODE_DEENERGISED:
-            self.fault_flags &= ~FAULT_COMMAND_TIMEOUT
+            age = now - self._last_command_time
+            if age > max(self.config.deenergise_after, self.command_timeout) * (1.0 + 1e-6):
+                if self.mode != MODE_DEENERGISED:
+                    log.warning("valve command stale for %.1f ms: solenoids de-energised", age * 1e3)
+                self.mode = MODE_DEENERGISED
+                return DEENERGISED
+            return self.command
+        self.fault_flags &= ~FAULT_COMMAND_TIMEOUT
         self.mode = MODE_RUNNING
         return self.command
 

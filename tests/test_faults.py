@@ -132,7 +132,7 @@ def test_fault_free_harness_equals_the_offline_quantised_run():
     (Case("crc", "", (Fault("bad_crc", 0.2, 0.25),)), "FAILSAFE", "sensor_timeout"),
     (Case("frozen", "", (Fault("frozen_counter", 0.2, 0.25),)), "FAILSAFE", "sensor_timeout"),
     (Case("one_bad", "", (Fault("bad_crc", 0.2, 0.2005),)), "DEGRADED", "sensor_invalid"),
-    (Case("oor", "", (Fault("out_of_range", 0.2, 0.21, signal="vehicle_speed"),)), "FAILSAFE", "sensor_timeout"),
+    (Case("oor", "", (Fault("out_of_range", 0.2, 0.21, signal="vehicle_speed"),)), "DEGRADED", "sensor_timeout"),
     (Case("rogue", "", (Fault("rogue_valves", 0.2, 0.21),)), "ACTIVE", "bus_fault"),
     (Case("kill", "", kill_ecu=(0.2, 0.25)), "ACTIVE", "none"),
     (Case("plant", "", restart_plant=(0.2, 0.22)), "FAILSAFE", ("sensor_timeout", "slip_target_timeout")),

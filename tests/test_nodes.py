@@ -143,25 +143,43 @@ def test_out_of_range_frame_is_flagged_and_degraded(rig):
     assert ecu.fault_flags & FAULT_SENSOR_RANGE and ecu.health.errors["out_of_range"] == 1
 
 
-def test_stale_sensors_give_failsafe_base_braking_and_a_dtc_then_recover_after_a_valid_run(rig):
+def test_stale_sensors_hold_pressure_then_fail_safe_with_a_dtc_then_recover_after_a_valid_run(rig):
     ecu, peer, clock = rig
     feed(ecu, peer, clock, range(5))                             # last valid at 4 ms
     commands(peer)
     deliver(ecu, clock, None, 0.0069)                            # 2.9 ms: not yet stale
     assert commands(peer) == [] and ecu.mode is AbsMode.ACTIVE
-    deliver(ecu, clock, None, 0.0071)                            # 3.1 ms > 3 × 1 ms cycle
+    deliver(ecu, clock, None, 0.0071)                            # 3.1 ms > 3 × 1 ms cycle: detected
+    (command, _, _), = commands(peer)
+    assert (command.inlet_duty, command.outlet_duty, command.mode) == (0.0, 0.0, AbsMode.DEGRADED)
+    assert ecu.mode is AbsMode.DEGRADED and ecu.dtc == DTC_SENSOR_TIMEOUT
+    assert ecu.fault_flags & FAULT_SENSOR_TIMEOUT and ecu.health.errors["timeouts"] == 1
+    deliver(ecu, clock, None, 0.015)
+    assert commands(peer) == []                                  # the hold is sent once, not every wake-up
+    deliver(ecu, clock, None, 0.0241)                            # 20.1 ms > failsafe_after: fail safe
     (command, _, _), = commands(peer)
     assert (command.inlet_duty, command.outlet_duty, command.mode) == (1.0, 0.0, AbsMode.FAILSAFE)
-    assert ecu.mode is AbsMode.FAILSAFE and ecu.dtc == DTC_SENSOR_TIMEOUT
-    assert ecu.fault_flags & FAULT_SENSOR_TIMEOUT and ecu.health.errors["timeouts"] == 1
-    deliver(ecu, clock, None, 0.010)
-    assert commands(peer) == []                                  # base braking sent once, not every wake-up
-    feed(ecu, peer, clock, range(5, 14), start=0.020)            # 9 valid frames: still FAILSAFE
+    assert ecu.mode is AbsMode.FAILSAFE and ecu.health.errors["timeouts"] == 1   # one gap, one timeout
+    deliver(ecu, clock, None, 0.030)
+    assert commands(peer) == []                                  # base braking sent once
+    feed(ecu, peer, clock, range(5, 14), start=0.040)            # 9 valid frames: still FAILSAFE
     sent = commands(peer)
     assert all((c.inlet_duty, c.outlet_duty, c.mode) == (1.0, 0.0, AbsMode.FAILSAFE) for c, _, _ in sent)
-    feed(ecu, peer, clock, [14], start=0.029)                    # the 10th: control again
+    feed(ecu, peer, clock, [14], start=0.049)                    # the 10th: control again
     (command, _, _), = commands(peer)
     assert command.mode is AbsMode.ACTIVE and ecu.dtc == DTC_SENSOR_TIMEOUT   # the DTC stays: most recent
+
+
+def test_a_short_gap_costs_a_pressure_hold_not_a_hand_back_to_base_braking(rig):
+    ecu, peer, clock = rig
+    feed(ecu, peer, clock, range(5))                             # last valid at 4 ms
+    commands(peer)
+    deliver(ecu, clock, None, 0.0071)                            # stale: hold
+    (command, _, _), = commands(peer)
+    assert command.mode is AbsMode.DEGRADED
+    feed(ecu, peer, clock, [5], start=0.012)                     # back after 8 ms (< 20 ms)
+    (command, _, _), = commands(peer)
+    assert command.mode is AbsMode.ACTIVE and ecu.mode is AbsMode.ACTIVE
 
 
 def test_status_frame_reports_mode_dtc_and_counters(rig):
@@ -179,16 +197,17 @@ def test_status_frame_reports_mode_dtc_and_counters(rig):
     while (m := peer.recv(0.0)) is not None:
         frames.append(m)
     values = status2(frames)
-    assert values["dtc"] == DTC_SENSOR_TIMEOUT
+    assert values["dtc"] == DTC_SENSOR_INVALID                    # the most recent: the out-of-order jump
+    assert ecu.health.errors["timeouts"] == 1                     # the 3.6 ms gap before it was detected too
     assert values["e2e_errors"] >= 2                              # the bad CRC and the out-of-order jump
     assert values["unknown_frames"] == 1
 
 
-def test_a_gap_longer_than_the_timeout_enters_failsafe_even_if_the_loop_slept(rig):
+def test_a_gap_longer_than_failsafe_after_enters_failsafe_even_if_the_loop_slept(rig):
     ecu, peer, clock = rig
     feed(ecu, peer, clock, range(3))
     commands(peer)
-    feed(ecu, peer, clock, [3], start=0.010)                       # 8 ms later, no idle() in between
+    feed(ecu, peer, clock, [3], start=0.030)                       # 28 ms later, no idle() in between
     (command, _, _), = commands(peer)
     assert command.mode is AbsMode.FAILSAFE and ecu.dtc == DTC_SENSOR_TIMEOUT
 
@@ -303,26 +322,28 @@ def valve_frame(counter: int, inlet: float, outlet: float, echo: int = 0) -> can
     return CODEC.can_message("ValveCommand", CODEC.encode_valve_command(ValveCommand(inlet, outlet), counter, echo))
 
 
-def test_plant_applies_fresh_commands_and_deenergises_stale_ones(plant_rig):
+def test_plant_holds_a_stale_command_then_deenergises(plant_rig):
     plant, peer, clock = plant_rig
     reading = plant.plant.reading()
-    applied = []
-    for step in range(8):
+    timeouts_at = {}
+    for step in range(26):
         clock.now = step * 1e-3
 
         def respond(step=step):
             if step < 3:
                 peer.send(valve_frame(step, 0.2, 0.7))
         reading = plant.exchange_step(step, reading, clock.now, respond)
-        applied.append(plant.trace()["inlet_valve_duty"][-1])
-    # Commands at 0..2 ms; stale once older than 3 ms (at 6 ms): inlet open, outlet closed.
+        timeouts_at[step] = plant.valve_timeouts
+    # Commands at 0..2 ms. Older than 3 ms (from 6 ms): detected and counted, the duties
+    # held; older than 20 ms (from 23 ms): de-energised, inlet open, outlet closed.
     trace = plant.trace()
-    assert list(trace["inlet_valve_duty"][:6]) == [0.2] * 6
-    assert list(trace["inlet_valve_duty"][6:]) == [1.0, 1.0]
-    assert list(trace["outlet_valve_duty"][6:]) == [0.0, 0.0]
+    assert timeouts_at[5] == 0 and timeouts_at[6] == 1
+    assert list(trace["inlet_valve_duty"][:23]) == [0.2] * 23
+    assert list(trace["inlet_valve_duty"][23:]) == [1.0] * 3
+    assert list(trace["outlet_valve_duty"][23:]) == [0.0] * 3
     assert plant.mode == MODE_DEENERGISED and plant.valve_timeouts == 1
     assert plant.fault_flags & FAULT_COMMAND_TIMEOUT
-    assert plant.applied_command(0.0071) == DEENERGISED
+    assert plant.applied_command(0.0251) == DEENERGISED
 
 
 def test_plant_ignores_bad_command_frames_and_counts_them(plant_rig):
