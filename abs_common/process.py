@@ -18,6 +18,29 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv for debug)")
 
 
+def add_realtime_arguments(parser: argparse.ArgumentParser) -> None:
+    """The loop's real-time measures (abs_common.rt); the defaults need no root."""
+    group = parser.add_argument_group("real-time measures (timer slack 1 ns, gc.freeze and mlockall by default)")
+    group.add_argument("--sched", choices=("other", "fifo", "rr"), help="scheduling policy (fifo/rr need privilege)")
+    group.add_argument("--priority", type=int, help="priority for fifo/rr, 1–99 (default 50)")
+    group.add_argument("--cpu", type=int, help="pin the process to this CPU")
+
+
+def apply_realtime_from_args(args: argparse.Namespace, name: str) -> dict[str, list[str]]:
+    """Apply the measures after start-up (so gc.freeze keeps the start-up objects out of
+    later collections); log what the OS refused. Returns both lists for the summary."""
+    from .rt import apply_realtime
+
+    applied, refused = apply_realtime(sched=getattr(args, "sched", None), priority=getattr(args, "priority", None),
+                                      cpu=getattr(args, "cpu", None))
+    log = logging.getLogger(f"abs_hil.{name}")
+    for item in applied:
+        log.info("applied: %s", item)
+    for item in refused:
+        log.warning("refused: %s", item) if getattr(args, "sched", None) else log.info("refused: %s", item)
+    return {"settings_applied": applied, "settings_refused": refused}
+
+
 def setup_logging(verbose: int, name: str) -> None:
     level = logging.WARNING - 10 * min(verbose, 2)
     logging.basicConfig(level=level, stream=sys.stderr, format=f"%(asctime)s {name} %(levelname)s %(message)s")

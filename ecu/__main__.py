@@ -14,7 +14,8 @@ from typing import Sequence
 from abs_common.bus import add_bus_arguments, bus_config_from_namespace, open_bus
 from abs_common.errors import AbsHilError
 from abs_common.params import PAPER_DELAY, DelaySchedule
-from abs_common.process import add_common_arguments, setup_logging, stop_on_signals, write_json
+from abs_common.process import (add_common_arguments, add_realtime_arguments, apply_realtime_from_args,
+                                 setup_logging, stop_on_signals, write_json)
 
 
 def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.ArgumentParser:
@@ -40,6 +41,7 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     parser.add_argument("--max-steps", type=int, default=None, help="stop after this many control steps")
     parser.add_argument("--log", metavar="FILE",
                         help="also log every frame this ECU receives (.blf, .asc, .log: python-can's writers)")
+    add_realtime_arguments(parser)
     add_common_arguments(parser)
     return parser
 
@@ -67,13 +69,14 @@ def main(argv: Sequence[str] | None = None, args: argparse.Namespace | None = No
 
         logger = can.Logger(args.log)
     node = EcuNode(bus, controller, config, on_frame=logger)
+    settings = apply_realtime_from_args(args, "ecu")
     try:
         with node:
             node.run(stop, max_steps=args.max_steps)
     finally:
         if logger is not None:
             logger.stop()
-        write_json(args.summary, node.summary())
+        write_json(args.summary, {**node.summary(), **settings})
     return 0
 
 

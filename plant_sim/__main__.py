@@ -14,7 +14,8 @@ from typing import Sequence
 
 from abs_common.bus import add_bus_arguments, bus_config_from_namespace, open_bus
 from abs_common.errors import AbsHilError
-from abs_common.process import add_common_arguments, setup_logging, stop_on_signals, write_json
+from abs_common.process import (add_common_arguments, add_realtime_arguments, apply_realtime_from_args,
+                                 setup_logging, stop_on_signals, write_json)
 
 
 def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.ArgumentParser:
@@ -29,6 +30,7 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
                         help="give up when the ECU has not answered for this long, s")
     parser.add_argument("--busy-wait-us", type=float, default=0.0, help="realtime: spin before each deadline, µs")
     parser.add_argument("--trace", metavar="FILE.npz", help="write the per-step trace (numpy .npz)")
+    add_realtime_arguments(parser)
     add_common_arguments(parser)
     return parser
 
@@ -49,6 +51,7 @@ def main(argv: Sequence[str] | None = None, args: argparse.Namespace | None = No
         return 2
     stop = stop_on_signals()
     node = PlantNode(bus, scenario, config)
+    settings = apply_realtime_from_args(args, "plant")
     code = 0
     try:
         with node:
@@ -59,7 +62,7 @@ def main(argv: Sequence[str] | None = None, args: argparse.Namespace | None = No
     finally:
         if args.trace:
             node.save_trace(args.trace)
-        write_json(args.summary, node.summary())
+        write_json(args.summary, {**node.summary(), **settings})
     return code
 
 
