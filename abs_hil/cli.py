@@ -3,6 +3,9 @@
     abs-hil sim SCENARIO      the closed loop offline (no bus), faster than real time
     abs-hil run SCENARIO      the ECU and the plant as two processes on a CAN bus
     abs-hil ecu / plant       one side only (also ``python -m ecu`` / ``python -m plant_sim``)
+    abs-hil timing            control-loop jitter and latency against a peer on a bus
+    abs-hil compare SCEN...   the NDO against the baselines, with the acceptance tests
+    abs-hil faults SCENARIO   the fault campaign on the rig
 """
 
 from __future__ import annotations
@@ -21,6 +24,9 @@ def _add_sim(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--dt", type=float, default=1e-3, help="control step, s (default 0.001)")
     p.add_argument("--controller", default="ndo", help="controller (default ndo)")
     p.add_argument("--gains", default="tuned", help="NDO gain preset: tuned (default) or paper")
+    p.add_argument("--slip-target", choices=("hint", "estimate"), default="hint",
+                   help="hint (default): the surface's λ_opt from the bench (the paper's table); "
+                        "estimate: the ECU's online estimate, no hint")
     p.add_argument("--quantise", action="store_true",
                    help="apply the DBC's resolution to sensors, slip target and commands, as the bus does")
     p.add_argument("--json", metavar="FILE", help="write the metrics as JSON")
@@ -39,7 +45,8 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     if not 0.0 < args.dt <= 0.02:
         raise SystemExit(f"abs-hil sim: --dt: expected a step in (0, 0.02] s, but got {args.dt}")
-    controller = make_controller(args.controller, gains=args.gains, delay=scenario.plant.delay)
+    controller = make_controller(args.controller, gains=args.gains, delay=scenario.plant.delay,
+                                 slip_target=args.slip_target)
     kwargs = {}
     if args.quantise:
         from abs_common.codec import default_codec
@@ -83,6 +90,8 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--dt", type=float, default=1e-3, help="control step, s (default 0.001)")
     p.add_argument("--controller", default="ndo", help="controller (default ndo)")
     p.add_argument("--gains", default="tuned", help="NDO gain preset: tuned (default) or paper")
+    p.add_argument("--slip-target", choices=("hint", "estimate"), default="hint",
+                   help="hint (default): the bench's SlipTarget frames; estimate: the ECU's own")
     p.add_argument("--json", metavar="FILE", help="write metrics and bus statistics as JSON")
     p.add_argument("--log", metavar="FILE", help="log every frame (.blf, .asc, .log by extension; default "
                                                  "abs-hil-run.blf in a temporary folder)")
@@ -107,6 +116,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
                   flush=True)
             result = run_on_bus(args.scenario, transport=transport, clock=args.clock, dt=args.dt,
                                 controller=args.controller, gains=args.gains, trigger=args.trigger,
+                                slip_target=args.slip_target,
                                 log_path=log_path)
         summary = result.as_dict()
         rows = {k: summary[k] for k in ("slip_mae", "slip_mae_settled", "max_slip", "stop_time_s",
@@ -157,8 +167,14 @@ def _add_faults(sub: argparse._SubParsersAction) -> None:
     faults.add_parser(sub)
 
 
+def _add_compare(sub: argparse._SubParsersAction) -> None:
+    from . import compare
+
+    compare.add_parser(sub)
+
+
 COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [_add_sim, _add_run, _add_nodes, _add_timing,
-                                                                _add_faults]
+                                                                _add_faults, _add_compare]
 
 
 def build_parser() -> argparse.ArgumentParser:

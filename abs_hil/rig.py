@@ -200,7 +200,7 @@ def _metrics_from_trace(path: Path, wall: float) -> tuple[StopMetrics, dict[str,
 
 
 def run_on_bus(scenario: str, *, transport: Transport, clock: str = "lockstep", dt: float = 1e-3,
-               controller: str = "ndo", gains: str = "tuned", trigger: str = "frame",
+               controller: str = "ndo", gains: str = "tuned", trigger: str = "frame", slip_target: str = "hint",
                log_path: str | Path | None = None, timeout: float = 1800.0, peer_timeout: float = 120.0,
                ecu_extra: Sequence[str] = (), plant_extra: Sequence[str] = ()) -> RigResult:
     """Run ``scenario`` with the ECU and the plant on ``transport``; returns the metrics
@@ -221,7 +221,8 @@ def run_on_bus(scenario: str, *, transport: Transport, clock: str = "lockstep", 
     with tempfile.TemporaryDirectory(prefix="abs-hil-") as tmp:
         work = Path(tmp)
         ecu_args = [*transport.args, "--clock", clock, "--trigger", trigger, "--dt", repr(dt),
-                    "--controller", controller, "--gains", gains, "--stop-speed", repr(scen.stop_speed),
+                    "--controller", controller, "--gains", gains, "--slip-target", slip_target,
+                    "--stop-speed", repr(scen.stop_speed),
                     "--delay-mean", repr(delay.mean), "--delay-amplitude", repr(delay.amplitude),
                     "--delay-frequency", repr(delay.frequency), "--summary", str(work / "ecu.json"), *ecu_extra]
         plant_args = [scenario_path, *transport.args, "--clock", clock, "--dt", repr(dt),
@@ -304,7 +305,8 @@ def _run_in_process(ecu_args: list[str], plant_args: list[str], transport: Trans
     ecu_cfg = EcuConfig(dt=ecu_ns.dt, trigger="frame" if ecu_ns.clock == "lockstep" else ecu_ns.trigger,
                         stop_speed=ecu_ns.stop_speed, delay=delay, lockstep=ecu_ns.clock == "lockstep")
     ecu_node = EcuNode(open_bus(bus_config_from_namespace(ecu_ns)),
-                       make_controller(ecu_ns.controller, gains=ecu_ns.gains, delay=delay), ecu_cfg)
+                       make_controller(ecu_ns.controller, gains=ecu_ns.gains, delay=delay,
+                                       slip_target=ecu_ns.slip_target), ecu_cfg)
     plant_node = PlantNode(open_bus(bus_config_from_namespace(plant_ns)), load_scenario(plant_ns.scenario),
                            PlantNodeConfig(dt=plant_ns.dt, clock=plant_ns.clock, peer_timeout=plant_ns.peer_timeout))
     stop = threading.Event()

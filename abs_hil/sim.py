@@ -121,7 +121,7 @@ def run_offline(scenario: Scenario, controller: Controller, dt: float = 1e-3, *,
     stop_speed = scenario.stop_speed
     steps = int(math.floor(scenario.duration / dt + 1e-9))
     hints = HintSender(hint_cycle) if hint_cycle is not None else None
-    slip_target = plant.surface.slip_target
+    slip_target, surface_code = plant.surface.slip_target, plant.surface.code
     reading = plant.reading()
     started = _time.perf_counter()
     for _ in range(steps):
@@ -130,14 +130,14 @@ def run_offline(scenario: Scenario, controller: Controller, dt: float = 1e-3, *,
             break
         surface = plant.surface
         if hints is None:
-            slip_target = surface.slip_target
+            slip_target, surface_code = surface.slip_target, surface.code
         elif hints.due(truth.time, SlipTargetHint(surface.slip_target, surface.code)):
-            slip_target = surface.slip_target
+            slip_target, surface_code = surface.slip_target, surface.code
         if quantise_slip_target is not None:
             slip_target = quantise_slip_target(slip_target)
         seen = reading if quantise_reading is None else quantise_reading(reading)
         command = controller.step(ControllerInput(seen.wheel_speed, seen.chamber_pressure, seen.vehicle_speed,
-                                                  slip_target), dt)
+                                                  slip_target, surface_code), dt)
         if quantise_command is not None:
             command = quantise_command(command)
         recorder.record(truth.time, reading, truth, plant.surface.slip_target, command, controller)

@@ -32,6 +32,9 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
                         help="timer trigger: spin this long before each deadline, µs")
     parser.add_argument("--controller", default="ndo", help="controller (default ndo)")
     parser.add_argument("--gains", default="tuned", help="NDO gain preset (tuned, paper)")
+    parser.add_argument("--slip-target", choices=("hint", "estimate"), default="hint",
+                        help="hint (default): the bench's SlipTarget frame, the paper's table; "
+                             "estimate: the ECU's own online estimate from the wheel dynamics")
     parser.add_argument("--stop-speed", type=float, default=1.0, help="ABS ends below this speed, m/s")
     parser.add_argument("--default-slip-target", type=float, default=0.1,
                         help="slip target until the bench's first SlipTarget frame")
@@ -57,7 +60,7 @@ def main(argv: Sequence[str] | None = None, args: argparse.Namespace | None = No
         config = EcuConfig(dt=args.dt, trigger="frame" if args.clock == "lockstep" else args.trigger,
                            stop_speed=args.stop_speed, default_slip_target=args.default_slip_target,
                            delay=delay, busy_wait=args.busy_wait_us * 1e-6, lockstep=args.clock == "lockstep")
-        controller = make_controller(args.controller, gains=args.gains, delay=delay)
+        controller = make_controller(args.controller, gains=args.gains, delay=delay, slip_target=args.slip_target)
         bus = open_bus(bus_config_from_namespace(args))
     except AbsHilError as exc:
         print(f"ecu: {exc}", file=sys.stderr)

@@ -15,13 +15,16 @@ class ControllerInput:
 
     wheel_speed: ω (x1), rad/s. chamber_pressure: x2, Pa. vehicle_speed: the
     reference speed v, m/s. slip_target: λ_opt, from the bench's surface hint or
-    the ECU's own estimator.
+    the ECU's own estimator. surface_code: the hint's surface (the DBC's surface
+    values, 0 = unknown), for controllers that use a known friction curve: snow and
+    ice share one slip target, so the target alone does not name the surface.
     """
 
     wheel_speed: float
     chamber_pressure: float
     vehicle_speed: float
     slip_target: float
+    surface_code: int = 0
 
 
 @dataclass(frozen=True, slots=True)

@@ -126,6 +126,7 @@ class EcuNode:
         # State carried between steps.
         self.mode = AbsMode.PASSIVE
         self.slip_target = config.default_slip_target
+        self.surface_code = 0
         self.last_reading: SensorReading | None = None
         self.last_sensor_counter = 0
         self.fresh = False
@@ -222,6 +223,7 @@ class EcuNode:
             value = decoded.values["slip_target"]
             if value > 0.0:           # 0 is the start value: no hint yet
                 self.slip_target = value
+                self.surface_code = int(decoded.values["surface"])
         return status
 
     def poll(self, msg: can.Message, now: float) -> None:
@@ -318,7 +320,8 @@ class EcuNode:
                 else:
                     mode = AbsMode.ACTIVE if self.fresh else AbsMode.DEGRADED
                     out = self.controller.step(ControllerInput(reading.wheel_speed, reading.chamber_pressure,
-                                                               reading.vehicle_speed, self.slip_target), cfg.dt)
+                                                               reading.vehicle_speed, self.slip_target,
+                                                               self.surface_code), cfg.dt)
                     if not (0.0 <= out.inlet_duty <= 1.0 and 0.0 <= out.outlet_duty <= 1.0):
                         raise ValueError(f"controller {self.controller.name} returned duties out of [0, 1]: {out!r}")
                     self.mode = mode

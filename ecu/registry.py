@@ -1,4 +1,15 @@
-"""Controllers by name, so the ECU process, the sim and the comparison pick them alike."""
+"""Controllers by name, so the ECU process, the sim and the comparison pick them alike.
+
+    ndo   the paper's NDO adaptive controller (ecu/ndo.py); gains: tuned (default) or paper
+    rule  Bosch-style threshold ABS (ecu/baselines.py)
+    smc   sliding-mode slip control with a delay predictor, over the inner pressure loop
+    pi    gain-scheduled PI on the linearised slip dynamics, known friction
+    lqr   LQR on the linearised hierarchical slip–pressure model, known friction
+
+``slip_target``: ``hint`` (default) uses the bench's slip target (the paper's table);
+``estimate`` wraps the controller in ``ecu.slip_estimator.EstimatedSlipTarget``, which
+ignores the hint and seeks the friction peak online.
+"""
 
 from __future__ import annotations
 
@@ -9,6 +20,10 @@ from abs_common.errors import ConfigError
 from abs_common.params import PAPER_DELAY, DelaySchedule
 
 from .base import Controller
+from .slip_estimator import SLIP_TARGET_MODES, SlipTargetEstimatorParams, with_slip_target
+
+BASELINE_GAINS = ("tuned",)
+"""The baselines have one fixed tuning (docs/baselines.md); ``tuned`` names it."""
 
 
 def _ndo(gains: str, delay: DelaySchedule) -> Controller:
@@ -19,16 +34,59 @@ def _ndo(gains: str, delay: DelaySchedule) -> Controller:
     return NdoController(replace(PRESETS[gains], delay=delay))
 
 
-FACTORIES: dict[str, Callable[[str, DelaySchedule], Controller]] = {"ndo": _ndo}
+def _check_baseline_gains(gains: str) -> None:
+    if gains not in BASELINE_GAINS:
+        raise ConfigError("gains", f"{', '.join(BASELINE_GAINS)} (the baselines have one fixed tuning)", gains)
 
 
-def make_controller(name: str, *, gains: str = "tuned", delay: DelaySchedule = PAPER_DELAY) -> Controller:
-    """A new controller by name (``ndo`` …); ``delay`` is the T(t) the ECU is told.
+def _rule(gains: str, delay: DelaySchedule) -> Controller:
+    from .baselines import RuleBasedController, RuleBasedParams
+
+    _check_baseline_gains(gains)
+    return RuleBasedController(replace(RuleBasedParams(), delay=delay))
+
+
+def _smc(gains: str, delay: DelaySchedule) -> Controller:
+    from .baselines import SlidingModeController, SmcParams
+
+    _check_baseline_gains(gains)
+    return SlidingModeController(replace(SmcParams(), delay=delay))
+
+
+def _pi(gains: str, delay: DelaySchedule) -> Controller:
+    from .baselines import PiController, PiParams
+
+    _check_baseline_gains(gains)
+    return PiController(replace(PiParams(), delay=delay))
+
+
+def _lqr(gains: str, delay: DelaySchedule) -> Controller:
+    from .baselines import LqrController, LqrParams
+
+    _check_baseline_gains(gains)
+    return LqrController(replace(LqrParams(), delay=delay))
+
+
+FACTORIES: dict[str, Callable[[str, DelaySchedule], Controller]] = {
+    "ndo": _ndo, "rule": _rule, "smc": _smc, "pi": _pi, "lqr": _lqr,
+}
+
+
+def make_controller(name: str, *, gains: str = "tuned", delay: DelaySchedule = PAPER_DELAY,
+                    slip_target: str = "hint") -> Controller:
+    """A new controller by name (``ndo``, ``rule``, ``smc``, ``pi``, ``lqr``); ``delay`` is the
+    T(t) the ECU is told; ``slip_target`` is ``hint`` (the bench's, default) or ``estimate``
+    (the online estimator, ``ecu.slip_estimator``, told the same delay).
 
     Raises:
-        ConfigError: unknown name or gain preset.
+        ConfigError: unknown name, gain preset or slip-target mode.
     """
     factory = FACTORIES.get(name)
     if factory is None:
         raise ConfigError("controller", f"one of {', '.join(FACTORIES)}", name)
-    return factory(gains, delay)
+    if slip_target not in SLIP_TARGET_MODES:
+        raise ConfigError("slip_target", f"one of {', '.join(SLIP_TARGET_MODES)}", slip_target)
+    controller = factory(gains, delay)
+    if slip_target == "estimate":
+        return with_slip_target(controller, "estimate", params=replace(SlipTargetEstimatorParams(), delay=delay))
+    return controller

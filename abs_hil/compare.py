@@ -1,0 +1,557 @@
+"""``abs-hil compare``: every controller on every scenario, with the acceptance tests.
+
+    abs-hil compare SCENARIO... [--controllers ndo,rule,smc,pi,lqr] [--slip-target hint,estimate]
+                    [--json FILE] [--markdown FILE] [--plot FILE] [--no-acceptance] [-i IFACE …]
+
+For each (scenario, controller, slip-target mode) one stop: slip MAE, stopping distance
+and time, wheel lock, d_m; for each scenario the locked-wheel and the friction-peak ideal
+references (``abs_hil.acceptance``); for each (controller, mode) the R13-H adhesion
+utilisation ε on snow, wet, dry and ice and the four friction-jump tests. Offline by
+default; with ``-i`` (python-can's bus flags) or ``--transport`` the controller runs
+in the ECU process over the bus (``abs_hil.rig.run_on_bus``). The k_M sweeps and the
+references are offline in both cases (they do not involve the ECU).
+
+The JSON holds ``results`` (one object per scenario × controller × mode: scenario,
+controller, slip_target, slip_mae, stop_distance_m, stop_time_s, wheel_lock_s,
+adhesion_utilisation {surface: {...}}, references {...}), ``references`` per scenario,
+``jump_tests``, ``peak_braking`` (k_M per surface), ``paper_table4`` and ``targets``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterable, Mapping, Sequence
+
+import numpy as np
+
+from abs_common.errors import AbsHilError, ConfigError
+from abs_common.params import PAPER_DELAY, DelaySchedule
+from plant_sim.scenario import Scenario, load_scenario, resolve
+
+from . import acceptance as acc
+
+DEFAULT_CONTROLLERS = ("ndo", "rule", "smc", "pi", "lqr")
+DEFAULT_MODES = ("hint", "estimate")
+JUMP_SCENARIOS = ("jump-dry-snow", "jump-snow-dry", "jump-wet-ice", "jump-ice-wet")
+
+PAPER_TABLE4 = {
+    "ndo": {"label": "Proposed (NDO)", "slip_mae": 0.0112},
+    "smc": {"label": "SMC with input delay [16]", "slip_mae": 0.0350},
+    "lqr": {"label": "LQR, linearised hierarchical model, known friction [31]", "slip_mae": 0.0289},
+}
+"""The paper's Table 4 (mean absolute slip error on its scenario), by our controller names."""
+
+PLOT_COLUMNS = ("time", "slip", "slip_target", "vehicle_speed", "wheel_speed_target")
+
+
+# --------------------------------------------------------------------------- runners
+
+@dataclass
+class RunRecord:
+    """What the comparison keeps of one stop: the metrics and a few trace columns."""
+
+    scenario: str
+    controller: str
+    slip_target: str
+    metrics: Any
+    trace: dict[str, np.ndarray]
+    wall_time_s: float
+    transport: str = "offline"
+
+
+Runner = Callable[[Scenario, str, str, float], RunRecord]
+"""(scenario, controller name, slip-target mode, dt) → RunRecord."""
+
+
+def offline_runner(scenario: Scenario, controller: str, mode: str, dt: float) -> RunRecord:
+    """One stop with ``run_offline``; the controller is told the scenario's delay."""
+    from ecu.registry import make_controller
+
+    from .sim import run_offline
+
+    ctl = make_controller(controller, delay=scenario.plant.delay, slip_target=mode)
+    started = time.perf_counter()
+    result = run_offline(scenario, ctl, dt)
+    wall = time.perf_counter() - started
+    trace = {name: np.asarray(result.trace[name]) for name in PLOT_COLUMNS if name in result.trace.columns}
+    # The slip target the controller actually used (the estimate in ``estimate`` mode), from
+    # its diagnostics: ω_target = (1 − λ*)·v/Φ.
+    with np.errstate(invalid="ignore", divide="ignore"):
+        used = 1.0 - scenario.plant.params.wheel_radius * trace["wheel_speed_target"] / trace["vehicle_speed"]
+    trace["slip_target_used"] = used
+    for name in ("slip", "distance", "surface_code"):
+        trace[name] = np.asarray(result.trace[name])
+    return RunRecord(scenario.name, controller, mode, result.metrics, trace, wall)
+
+
+class BusRunner:
+    """Stops over the bus with ``abs_hil.rig.run_on_bus`` (scenarios written to TOML files).
+
+    Raises (from ``__call__``):
+        AbsHilError: the rig is missing, or the ECU process cannot take ``--slip-target``.
+    """
+
+    def __init__(self, transport: Any, workdir: Path) -> None:
+        self.transport = transport
+        self.workdir = workdir
+
+    def __call__(self, scenario: Scenario, controller: str, mode: str, dt: float) -> RunRecord:
+        try:
+            from .rig import run_on_bus
+        except ImportError as exc:  # pragma: no cover - the rig ships with the package
+            raise AbsHilError(f"-i: the bus rig is not available ({exc})") from exc
+        extra: list[str] = []
+        if mode == "estimate":
+            if not _ecu_accepts("--slip-target"):
+                raise AbsHilError(_NO_ECU_ESTIMATE)
+            extra = ["--slip-target", "estimate"]
+        path = scenario.source if scenario.source else str(_write_scenario(scenario, self.workdir))
+        started = time.perf_counter()
+        rig = run_on_bus(path, transport=self.transport, dt=dt, controller=controller, ecu_extra=extra)
+        wall = time.perf_counter() - started
+        trace = {k: np.asarray(v) for k, v in rig.trace.items() if k in
+                 ("time", "slip", "slip_target", "vehicle_speed", "distance", "surface_code")}
+        return RunRecord(scenario.name, controller, mode, rig.metrics, trace, wall, transport=rig.transport.kind)
+
+
+_NO_ECU_ESTIMATE = ("over the bus (-i/--transport) the ECU process has no --slip-target option yet; "
+                    "compare over the bus with --slip-target hint, or offline")
+
+
+def _ecu_accepts(option: str) -> bool:
+    import ecu.__main__ as ecu_main
+
+    parser = ecu_main.build_parser()
+    return any(option in action.option_strings for action in parser._actions)
+
+
+def _write_scenario(scenario: Scenario, folder: Path) -> Path:
+    """A TOML file for an in-memory scenario (the single-surface acceptance stops)."""
+    pc = scenario.plant
+    lines = [f'name = "{scenario.name}"', f"stop_speed = {scenario.stop_speed!r}",
+             f"duration = {scenario.duration!r}", "", "[initial]",
+             f"vehicle_speed = {pc.initial_vehicle_speed!r}",
+             f"chamber_pressure = {pc.initial_chamber_pressure!r}"]
+    if pc.initial_wheel_speed is not None:
+        lines.append(f"wheel_speed = {pc.initial_wheel_speed!r}")
+    for change in pc.surfaces:
+        s = change.surface
+        lines += ["", "[[surfaces]]", f"at = {change.at!r}", f'name = "{s.name}"']
+        lines += [f"{k} = {getattr(s, k)!r}" for k in ("B", "C", "D", "E", "slip_target")]
+    sines = lambda items: "[" + ", ".join(
+        f"{{ amplitude = {x.amplitude!r}, frequency = {x.frequency!r}, phase = {x.phase!r} }}" for x in items) + "]"
+    lines += ["", "[disturbances]", f"d1 = {sines(pc.d1)}", f"d2 = {sines(pc.d2)}", "", "[delay]",
+              f"mean = {pc.delay.mean!r}", f"amplitude = {pc.delay.amplitude!r}",
+              f"frequency = {pc.delay.frequency!r}"]
+    path = folder / f"{scenario.name}.toml"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+# --------------------------------------------------------------------------- the comparison
+
+@dataclass
+class Comparison:
+    """Everything ``compare`` measured; ``as_dict`` is the JSON."""
+
+    dt: float
+    transport: str
+    scenarios: list[str]
+    controllers: list[str]
+    modes: list[str]
+    runs: list[RunRecord] = field(default_factory=list)
+    references: dict[str, dict[str, Any]] = field(default_factory=dict)
+    peaks: dict[str, acc.PeakBraking] = field(default_factory=dict)
+    adhesion: dict[tuple[str, str], dict[str, acc.AdhesionResult]] = field(default_factory=dict)
+    jumps: dict[tuple[str, str], list[acc.JumpResult]] = field(default_factory=dict)
+    wall_time_s: float = math.nan
+
+    # -- JSON ----------------------------------------------------------------------------
+    def result_rows(self) -> list[dict[str, Any]]:
+        rows = []
+        for run in self.runs:
+            m = run.metrics
+            ref = self.references.get(run.scenario, {})
+            adhesion = self.adhesion.get((run.controller, run.slip_target), {})
+            row = {
+                "scenario": run.scenario,
+                "controller": run.controller,
+                "slip_target": run.slip_target,
+                "slip_mae": m.slip_mae,
+                "slip_mae_settled": m.slip_mae_settled,
+                "slip_mae_vs_own_target": _own_target_mae(run),
+                "stop_distance_m": m.stop_distance_m,
+                "stop_time_s": m.stop_time_s,
+                "stop_distance_vs_ideal": (m.stop_distance_m / ref["ideal_stop_distance_m"]
+                                           if ref.get("ideal_stop_distance_m") else math.nan),
+                "mfdd": _run_mfdd(run),
+                "wheel_lock_s": m.wheel_lock_s,
+                "longest_lock_s": m.longest_lock_s,
+                "max_slip": m.max_slip,
+                "vehicle_stopped": m.vehicle_stopped,
+                "wall_time_s": run.wall_time_s,
+                "transport": run.transport,
+                "adhesion_utilisation": {s: r.as_dict() for s, r in adhesion.items()},
+                "jump_tests": [j.as_dict() for j in self.jumps.get((run.controller, run.slip_target), [])],
+                "references": ref,
+            }
+            rows.append(row)
+        return rows
+
+    def targets(self) -> dict[str, Any]:
+        """The issue's targets, evaluated on what was measured (None where not measured)."""
+        out: dict[str, Any] = {}
+        paper = [r for r in self.runs if r.scenario == "paper" and r.slip_target == "hint"]
+        ndo = next((r for r in paper if r.controller == "ndo"), None)
+        baselines = [r for r in paper if r.controller != "ndo"]
+        if ndo is not None and baselines:
+            best = min(baselines, key=lambda r: r.metrics.slip_mae)
+            reduction = 1.0 - ndo.metrics.slip_mae / best.metrics.slip_mae
+            out["ndo_slip_mae_reduction_vs_best_baseline"] = {
+                "required": 0.60, "measured": reduction, "best_baseline": best.controller,
+                "best_baseline_slip_mae": best.metrics.slip_mae, "ndo_slip_mae": ndo.metrics.slip_mae,
+                "met": bool(reduction >= 0.60)}
+        for controller in self.controllers:
+            key = (controller, "estimate")
+            entry: dict[str, Any] = {}
+            ratios = {}
+            for run in self.runs:
+                if run.controller == controller and run.slip_target == "estimate":
+                    ideal = self.references.get(run.scenario, {}).get("ideal_stop_distance_m")
+                    if ideal:
+                        ratios[run.scenario] = run.metrics.stop_distance_m / ideal
+            if ratios:
+                entry["stop_distance_vs_ideal"] = {"required_max": 1.05, "measured": ratios,
+                                                   "met": bool(all(r <= 1.05 for r in ratios.values()))}
+            if key in self.adhesion:
+                eps = {s: r.epsilon for s, r in self.adhesion[key].items()}
+                entry["epsilon"] = {"required_min": 0.90, "measured": eps,
+                                    "met": bool(all(e >= 0.90 for e in eps.values()))}
+            if key in self.jumps:
+                locks = {j.scenario: j.longest_lock_s for j in self.jumps[key]}
+                entry["jump_no_lock"] = {"required": "no lock at all (slip > 0.9 above 15 km/h)",
+                                         "measured_longest_s": locks,
+                                         "met": bool(all(v == 0.0 for v in locks.values()))}
+                entry["jump_lock_r13"] = {"required_max_s": acc.LOCK_LIMIT_S, "measured_longest_s": locks,
+                                          "met": bool(all(v <= acc.LOCK_LIMIT_S for v in locks.values()))}
+            if entry:
+                out[f"{controller}_estimate"] = entry
+        return out
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "dt": self.dt,
+            "transport": self.transport,
+            "scenarios": self.scenarios,
+            "controllers": self.controllers,
+            "slip_target_modes": self.modes,
+            "results": self.result_rows(),
+            "references": self.references,
+            "peak_braking": {s: p.as_dict() for s, p in self.peaks.items()},
+            "jump_tests": [{"controller": c, "slip_target": m, **j.as_dict()}
+                           for (c, m), items in self.jumps.items() for j in items],
+            "paper_table4": PAPER_TABLE4,
+            "targets": self.targets(),
+            "wall_time_s": self.wall_time_s,
+        }
+
+
+def _own_target_mae(run: RunRecord) -> float:
+    used = run.trace.get("slip_target_used")
+    if used is None:
+        return math.nan
+    err = np.abs(run.trace["slip"] - used)
+    err = err[np.isfinite(err)]
+    return float(err.mean()) if err.size else math.nan
+
+
+def _run_mfdd(run: RunRecord) -> float:
+    tr = run.trace
+    if "distance" not in tr or tr["vehicle_speed"].size == 0:
+        return math.nan
+    return acc.mean_fully_developed_deceleration(tr["time"], tr["vehicle_speed"], tr["distance"],
+                                                 float(tr["vehicle_speed"][0]))
+
+
+class _Judged:
+    """A RunRecord seen as the acceptance functions expect (``trace`` and ``metrics``)."""
+
+    def __init__(self, run: RunRecord) -> None:
+        self.trace = run.trace
+        self.metrics = run.metrics
+
+
+def compare(scenarios: Sequence[Scenario], controllers: Sequence[str] = DEFAULT_CONTROLLERS,
+            modes: Sequence[str] = DEFAULT_MODES, *, dt: float = 1e-3, acceptance: bool = True,
+            runner: Runner = offline_runner, transport: str = "offline",
+            progress: Callable[[str], None] | None = None, peak_cache: acc.PeakCache | None = None) -> Comparison:
+    """Run every controller in every mode on every scenario, plus (``acceptance``) the
+    R13-H adhesion stops and the jump tests for each (controller, mode).
+
+    Raises:
+        ConfigError: an unknown controller or mode.
+    """
+    from ecu.registry import FACTORIES
+    from ecu.slip_estimator import SLIP_TARGET_MODES
+
+    for c in controllers:
+        if c not in FACTORIES:
+            raise ConfigError("controllers", f"names from {', '.join(FACTORIES)}", c)
+    for m in modes:
+        if m not in SLIP_TARGET_MODES:
+            raise ConfigError("slip_target", f"names from {', '.join(SLIP_TARGET_MODES)}", m)
+    say = progress or (lambda text: None)
+    started = time.perf_counter()
+    out = Comparison(dt, transport, [s.name for s in scenarios], list(controllers), list(modes))
+    for scenario in scenarios:
+        locked = acc.locked_wheel_stop(scenario, dt=dt)
+        ideal = acc.ideal_stop(scenario)
+        out.references[scenario.name] = {
+            "locked_stop_distance_m": locked.stop_distance_m, "locked_stop_time_s": locked.stop_time_s,
+            "locked_mfdd": locked.mfdd, "ideal_stop_distance_m": ideal.stop_distance_m,
+            "ideal_stop_time_s": ideal.stop_time_s, "ideal_mfdd": ideal.mfdd,
+            "ideal_method": "analytic v' = -mu_peak(surface(t))*g"}
+        for controller in controllers:
+            for mode in modes:
+                say(f"{scenario.name}: {controller} ({mode})")
+                out.runs.append(runner(scenario, controller, mode, dt))
+    if acceptance:
+        cache = peak_cache or acc.PeakCache()
+        delay = PAPER_DELAY
+        for surface in acc.ADHESION_SURFACES:
+            say(f"k_M sweep: {surface}")
+            out.peaks[surface] = cache.get(surface, delay=delay, dt=dt)
+        jump_scenarios = [load_scenario(name) for name in JUMP_SCENARIOS]
+        for controller in controllers:
+            for mode in modes:
+                results: dict[str, acc.AdhesionResult] = {}
+                for surface in acc.ADHESION_SURFACES:
+                    say(f"adhesion {surface}: {controller} ({mode})")
+                    run = runner(acc.adhesion_scenario(surface, delay=delay), controller, mode, dt)
+                    results[surface] = acc.judge_adhesion(_Judged(run), out.peaks[surface])
+                out.adhesion[(controller, mode)] = results
+                jumps = []
+                for js in jump_scenarios:
+                    say(f"{js.name}: {controller} ({mode})")
+                    run = runner(js, controller, mode, dt)
+                    jumps.append(acc.jump_test(None, js, out.peaks, dt=dt, result=_Judged(run)))
+                out.jumps[(controller, mode)] = jumps
+    out.wall_time_s = time.perf_counter() - started
+    return out
+
+
+# --------------------------------------------------------------------------- Markdown
+
+def _f(value: Any, digits: int = 4) -> str:
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "—"
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, float):
+        return f"{value:.{digits}g}"
+    return str(value)
+
+
+def markdown(comp: Comparison) -> str:
+    """The comparison as Markdown tables."""
+    lines: list[str] = [f"# Controller comparison ({comp.transport}, dt = {comp.dt * 1e3:g} ms)", ""]
+    paper_runs = {(r.controller, r.slip_target): r for r in comp.runs if r.scenario == "paper"}
+    if paper_runs:
+        lines += ["## Paper scenario: slip MAE beside the paper's Table 4", "",
+                  "| controller | slip target | slip MAE (measured) | paper Table 4 |",
+                  "|---|---|---|---|"]
+        for (c, m), run in paper_runs.items():
+            paper = PAPER_TABLE4.get(c, {}).get("slip_mae") if m == "hint" else None
+            lines.append(f"| {c} | {m} | {_f(run.metrics.slip_mae)} | {_f(paper)} |")
+        lines.append("")
+    lines += ["## Stops", "",
+              "| scenario | controller | slip target | slip MAE | stop distance, m | × ideal | stop time, s "
+              "| d_m, m/s² | longest lock, s |",
+              "|---|---|---|---|---|---|---|---|---|"]
+    for row in comp.result_rows():
+        lines.append(f"| {row['scenario']} | {row['controller']} | {row['slip_target']} | {_f(row['slip_mae'])} "
+                     f"| {_f(row['stop_distance_m'], 5)} | {_f(row['stop_distance_vs_ideal'], 4)} "
+                     f"| {_f(row['stop_time_s'])} | {_f(row['mfdd'])} | {_f(row['longest_lock_s'])} |")
+    lines += ["", "References (same plant): locked wheel = base braking from t = 0; ideal = analytic stop at each "
+              "surface's friction peak.", "", "| scenario | locked, m | ideal, m | locked d_m | ideal d_m |",
+              "|---|---|---|---|---|"]
+    for name, ref in comp.references.items():
+        lines.append(f"| {name} | {_f(ref['locked_stop_distance_m'], 5)} | {_f(ref['ideal_stop_distance_m'], 5)} "
+                     f"| {_f(ref['locked_mfdd'])} | {_f(ref['ideal_mfdd'])} |")
+    if comp.adhesion:
+        surfaces = list(acc.ADHESION_SURFACES)
+        lines += ["", "## R13-H adhesion utilisation ε = z_AL/k_M (required ≥ 0.75)", "",
+                  "k_M (constant-pressure sweep): " + ", ".join(f"{s} {_f(comp.peaks[s].k, 3)}" for s in surfaces
+                                                                  if s in comp.peaks), "",
+                  "| controller | slip target | " + " | ".join(surfaces) + " |",
+                  "|---|---|" + "---|" * len(surfaces)]
+        for (c, m), res in comp.adhesion.items():
+            cells = []
+            for s in surfaces:
+                r = res.get(s)
+                cells.append("—" if r is None else f"{_f(r.epsilon, 3)}{'' if r.passed else ' ✗'}")
+            lines.append(f"| {c} | {m} | " + " | ".join(cells) + " |")
+    if comp.jumps:
+        lines += ["", "## Friction jumps at ≈ 50 km/h (no lock > 50 ms above 15 km/h)", "",
+                  "| controller | slip target | jump | longest lock, s | time to 0.9·k_H·g, s | mean decel 0.5 s after, m/s² |",
+                  "|---|---|---|---|---|---|"]
+        for (c, m), items in comp.jumps.items():
+            for j in items:
+                lines.append(f"| {c} | {m} | {j.scenario} ({j.direction}) | {_f(j.longest_lock_s)}"
+                             f"{'' if j.passed else ' ✗'} | {_f(j.time_to_high_decel_s)} | {_f(j.mean_decel_after)} |")
+    targets = comp.targets()
+    if targets:
+        lines += ["", "## Targets", ""]
+        for key, value in targets.items():
+            lines.append(f"- **{key}**: {_target_text(value)}")
+    lines.append("")
+    return "\n".join(lines)
+
+
+def _target_text(value: Mapping[str, Any]) -> str:
+    if "met" in value:
+        shown = {k: v for k, v in value.items() if k != "met"}
+        return f"{'met' if value['met'] else 'NOT met'} ({_short(shown)})"
+    return "; ".join(f"{k}: {_target_text(v)}" for k, v in value.items())
+
+
+def _short(value: Any) -> str:
+    if isinstance(value, Mapping):
+        return ", ".join(f"{k} {_short(v)}" for k, v in value.items())
+    return _f(value) if isinstance(value, float) else str(value)
+
+
+# --------------------------------------------------------------------------- plot
+
+def plot_comparison(comp: Comparison, path: str | Path) -> Path:
+    """Slip traces of every controller on each scenario (the paper's Figure 5), one row per
+    scenario, one column per slip-target mode, with the paper's λ_opt and (estimate) the
+    estimated target."""
+    from .plot import _pyplot
+
+    plt = _pyplot()
+    scenarios = comp.scenarios
+    modes = comp.modes
+    fig, axes = plt.subplots(len(scenarios), len(modes), figsize=(7 * len(modes), 3.6 * len(scenarios)),
+                             squeeze=False, sharex="row")
+    for i, name in enumerate(scenarios):
+        for j, mode in enumerate(modes):
+            ax = axes[i][j]
+            shown_target = False
+            for run in comp.runs:
+                if run.scenario != name or run.slip_target != mode:
+                    continue
+                t = run.trace["time"]
+                line, = ax.plot(t, run.trace["slip"], lw=0.9, label=f"{run.controller} "
+                                f"(MAE {run.metrics.slip_mae:.4f})")
+                if mode == "estimate" and "slip_target_used" in run.trace:
+                    ax.plot(t, run.trace["slip_target_used"], lw=0.6, ls="--", color=line.get_color(), alpha=0.7)
+                if not shown_target:
+                    ax.plot(t, run.trace["slip_target"], "k--", lw=1.0, label="λ_opt (paper's table)")
+                    shown_target = True
+            ax.set_title(f"{name}: slip, slip target = {mode}")
+            ax.set_ylim(-0.02, 0.6)
+            ax.set_ylabel("slip λ")
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=7, loc="upper right")
+            if i == len(scenarios) - 1:
+                ax.set_xlabel("time, s")
+    fig.tight_layout()
+    out = Path(path)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+# --------------------------------------------------------------------------- CLI
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    """Register ``compare`` (for abs_hil.cli.COMMANDS)."""
+    from abs_common.bus import add_bus_arguments
+
+    p = sub.add_parser("compare", help="run every controller on every scenario, with the acceptance tests",
+                       description="Compare controllers: slip MAE, stopping distance, R13-H adhesion utilisation "
+                                   "per surface and friction-jump tests, with the paper's Table 4 beside them. "
+                                   "Offline by default; over the bus with -i (python-can's flags) or --transport.")
+    p.add_argument("scenario", nargs="+", help="scenario TOML files or names of shipped ones (paper, …)")
+    p.add_argument("--controllers", default=",".join(DEFAULT_CONTROLLERS),
+                   help=f"comma-separated controllers (default {','.join(DEFAULT_CONTROLLERS)})")
+    p.add_argument("--slip-target", default=",".join(DEFAULT_MODES), dest="slip_target",
+                   help="comma-separated slip-target modes: hint (the bench's, the paper's table), estimate "
+                        "(online, no hint); default both")
+    p.add_argument("--dt", type=float, default=1e-3, help="control step, s (default 0.001)")
+    p.add_argument("--no-acceptance", action="store_true",
+                   help="skip the R13-H adhesion stops and the jump tests (only the given scenarios)")
+    p.add_argument("--json", metavar="FILE", help="write everything as JSON")
+    p.add_argument("--markdown", metavar="FILE", help="write the tables as Markdown")
+    p.add_argument("--plot", metavar="FILE", help="write the slip traces (the paper's Figure 5) as PNG")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    add_bus_arguments(p)
+    p.add_argument("--transport", choices=("socketcan", "remote", "virtual"),
+                   help="run over the embedded bus transport (as abs-hil run)")
+    p.set_defaults(func=cmd_compare)
+
+
+def _split(text: str) -> list[str]:
+    return [x.strip() for x in text.split(",") if x.strip()]
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    """The ``compare`` handler. Raises ConfigError / AbsHilError (the CLI prints them)."""
+    from abs_common.bus import bus_config_from_namespace
+
+    from .report import write_json
+
+    if not 0.0 < args.dt <= 0.02:
+        raise SystemExit(f"abs-hil compare: --dt: expected a step in (0, 0.02] s, but got {args.dt}")
+    scenarios = [load_scenario(s) for s in args.scenario]
+    controllers = _split(args.controllers)
+    modes = _split(args.slip_target)
+    progress = None if args.quiet else (lambda text: print(f"  {text}", file=sys.stderr, flush=True))
+    explicit = bus_config_from_namespace(args)
+    if explicit or args.transport:
+        import tempfile
+
+        if "estimate" in modes and not _ecu_accepts("--slip-target"):
+            raise AbsHilError(_NO_ECU_ESTIMATE)
+        from .rig import open_transport
+
+        with tempfile.TemporaryDirectory(prefix="abs-hil-compare-") as tmp, \
+                open_transport(explicit, prefer=args.transport) as transport:
+            print(f"abs-hil compare: transport {transport.kind}: {transport.description}", flush=True)
+            comp = compare(scenarios, controllers, modes, dt=args.dt, acceptance=not args.no_acceptance,
+                           runner=BusRunner(transport, Path(tmp)), transport=transport.kind, progress=progress)
+    else:
+        comp = compare(scenarios, controllers, modes, dt=args.dt, acceptance=not args.no_acceptance,
+                       progress=progress)
+    text = markdown(comp)
+    print(text)
+    if args.markdown:
+        Path(args.markdown).write_text(text)
+    if args.json:
+        write_json(args.json, comp.as_dict())
+    if args.plot:
+        plot_comparison(comp, args.plot)
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m abs_hil.compare …`` until the subcommand is wired into abs_hil.cli."""
+    parser = argparse.ArgumentParser(prog="abs-hil")
+    sub = parser.add_subparsers(dest="command", required=True)
+    add_parser(sub)
+    args = parser.parse_args(["compare", *(argv if argv is not None else sys.argv[1:])])
+    try:
+        return int(args.func(args) or 0)
+    except AbsHilError as exc:
+        print(f"abs-hil compare: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,408 @@
+"""An online slip target: the friction peak found from the wheel's own dynamics, no surface hint.
+
+The paper fixes λ_opt per surface (Table 3) and leaves its estimation open (Remark 3).
+Its λ_opt are far from the friction peaks of its own Pacejka curves on the low-μ
+surfaces (snow: λ_opt = 0.05 gives 46 % of the peak μ, which is at λ ≈ 0.31), so a
+controller that tracks them well stops longer than a locked wheel. This module finds
+a target near the peak of whatever surface the wheel is on, from what an ECU measures.
+
+Pieces (pure floats, one ``update`` per control step; no clock, no I/O):
+
+``PressureHistory``
+    The ECU's own record of measured chamber pressure x2, read back one known delay
+    T(t) ago: p_w(t) = x2(t − T(t)) (linear interpolation between steps).
+
+``FrictionObserver``
+    The friction the wheel dynamics reveal. From x1' = μ·F_z·Φ/J − (k_p/J)·p_w + d1::
+
+        μ̂ = (J·ω̇ + k_p·p_w) / (F_z·Φ)                (= μ + J·d1/(F_z·Φ))
+
+    ω̇ comes from a critically damped second-order low-pass F(s) = 1/(τs + 1)² on ω
+    (two cascaded first-order stages y1, y2; ω̇_f = (y1 − y2)/τ exactly). p_w and the
+    slip λ = (v − Φ·ω)/v are passed through the same F, so the pairs (λ_f, μ̂_f) are
+    consistent: F[μ(λ)] ≈ μ(F[λ]) for small variations. Each stage is the exact
+    exponential update with the input held over the step (any dt).
+
+``SlipTargetEstimator``
+    Extremum seeking on the measured friction curve. An exponentially weighted
+    regression of μ̂_f on λ_f (time constant ``forgetting_time``) gives the local
+    slope b̂ = dμ/dλ and the mean μ̄; the relative slope r = b̂/μ̄ = d ln μ/dλ. The
+    target's centre λ_c moves toward the slip where r equals ``relative_slope`` (κ)::
+
+        λ_c' = climb_rate · tanh((r − κ)/κ)           (when the regression is excited)
+
+    κ = 1 puts the target just left of the peak: on the four built-in surfaces the
+    friction there is 95–99.5 % of the peak, with a stable margin on the rising side.
+    A small square dither (``dither_amplitude`` at ``dither_frequency``) keeps the
+    regression excited once λ_c has settled. A residual far outside the local line
+    (a surface change) restarts the regression. λ_c is held below ``min_speed`` and
+    while no braking is seen (μ̂ < ``min_friction``); it stays in [minimum, maximum].
+
+``EstimatedSlipTarget``
+    A ``Controller`` wrapper: it ignores the slip target it is given, runs the
+    estimator on the measurement and hands the estimate to the wrapped controller.
+    The ECU (or ``run_offline``) applies it before the controller.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields, replace
+from typing import Any, Mapping
+
+from abs_common.errors import ConfigError
+from abs_common.frames import ValveCommand
+from abs_common.params import NOMINAL, PAPER_DELAY, DelaySchedule, ModelParams, require_range
+
+from .base import Controller, ControllerDiagnostics, ControllerInput
+
+SLIP_TARGET_MODES = ("hint", "estimate")
+"""``hint``: the bench's slip target (the paper's table, the default); ``estimate``: this module."""
+
+
+# --------------------------------------------------------------------------- pressure history
+
+class PressureHistory:
+    """Measured x2 at every step in a ring buffer, read back at a delay T, Pa.
+
+    ``push(x2)`` once per step, then ``delayed(T)`` returns x2 from T seconds before the
+    newest sample (linear interpolation; the oldest sample before the start).
+    """
+
+    __slots__ = ("_buffer", "_head", "_count", "_dt", "_max_delay")
+
+    def __init__(self, max_delay: float) -> None:
+        self._max_delay = max_delay
+        self._buffer: list[float] = []
+        self._head = 0
+        self._count = 0
+        self._dt = -1.0
+
+    def reset(self) -> None:
+        self._buffer = []
+        self._head = 0
+        self._count = 0
+        self._dt = -1.0
+
+    def push(self, pressure: float, dt: float) -> None:
+        if dt != self._dt:
+            fill = self._buffer[self._head - 1] if self._buffer else pressure
+            self._buffer = [fill] * (int(math.ceil(self._max_delay / dt)) + 4)
+            self._head = 0
+            self._dt = dt
+        self._buffer[self._head] = pressure
+        self._head = (self._head + 1) % len(self._buffer)
+        self._count += 1
+
+    def delayed(self, delay: float) -> float:
+        """x2 ``delay`` seconds before the newest sample, Pa."""
+        buf = self._buffer
+        if not buf:
+            return 0.0
+        steps = delay / self._dt
+        available = float(min(self._count - 1, len(buf) - 2))
+        if steps > available:
+            steps = available
+        if steps < 0.0:
+            steps = 0.0
+        whole = int(steps)
+        frac = steps - whole
+        n = len(buf)
+        newest = self._head - 1
+        a = buf[(newest - whole) % n]
+        if frac == 0.0:
+            return a
+        b = buf[(newest - whole - 1) % n]
+        return a + (b - a) * frac
+
+    def newest(self) -> float:
+        return self._buffer[self._head - 1] if self._buffer else 0.0
+
+
+# --------------------------------------------------------------------------- friction observer
+
+class FrictionObserver:
+    """μ̂ = (J·ω̇ + k_p·p_w)/(F_z·Φ) with ω̇, p_w and λ through the same F(s) = 1/(τs + 1)².
+
+    After ``update``: ``friction`` (μ̂_f), ``slip`` (λ_f), ``wheel_acceleration`` (ω̇_f,
+    rad/s²), ``wheel_cylinder_pressure`` (p_w unfiltered, Pa), ``time`` (s, own count).
+    Exact exponential stages, input held over the step; any dt.
+    """
+
+    def __init__(self, model: ModelParams = NOMINAL, delay: DelaySchedule = PAPER_DELAY, *,
+                 time_constant: float = 0.008, min_speed: float = 0.5) -> None:
+        require_range("friction_observer.time_constant", time_constant, 0.0, 1.0, low_open=True)
+        self.model = model
+        self.delay = delay
+        self.time_constant = time_constant
+        self.min_speed = min_speed
+        self._inertia = model.wheel_inertia
+        self._gain = model.brake_gain
+        self._radius = model.wheel_radius
+        self._scale = 1.0 / (model.normal_force * model.wheel_radius)
+        self._history = PressureHistory(delay.maximum)
+        self.reset()
+
+    def reset(self) -> None:
+        self._history.reset()
+        self._decay_dt = -1.0
+        self._decay = 0.0
+        self._w = None  # type: list[float] | None   # stages: ω (y1, y2), p_w (y1, y2), λ (y1, y2)
+        self.time = 0.0
+        self.friction = 0.0
+        self.slip = 0.0
+        self.raw_slip = 0.0
+        self.wheel_acceleration = 0.0
+        self.wheel_cylinder_pressure = 0.0
+
+    def update(self, wheel_speed: float, chamber_pressure: float, vehicle_speed: float, dt: float) -> float:
+        """Advance one step; returns μ̂_f."""
+        if dt != self._decay_dt:
+            self._decay = math.exp(-dt / self.time_constant)
+            self._decay_dt = dt
+        self._history.push(chamber_pressure, dt)
+        p_w = self._history.delayed(self.delay.at(self.time))
+        speed = vehicle_speed if vehicle_speed > self.min_speed else self.min_speed
+        slip = (vehicle_speed - self._radius * wheel_speed) / speed
+        slip = 0.0 if slip < 0.0 else (1.0 if slip > 1.0 else slip)
+        inputs = (wheel_speed, p_w, slip)
+        st = self._w
+        if st is None:
+            st = [wheel_speed, wheel_speed, p_w, p_w, slip, slip]
+            self._w = st
+        e = self._decay
+        for i, u in enumerate(inputs):
+            y1 = st[2 * i]
+            y2 = st[2 * i + 1]
+            # cascade: y1' = (u − y1)/τ, y2' = (y1 − y2)/τ, exact for u held over the step
+            n1 = u + (y1 - u) * e
+            n2 = u + (y2 - u) * e + (y1 - u) * (dt / self.time_constant) * e
+            st[2 * i] = n1
+            st[2 * i + 1] = n2
+        accel = (st[0] - st[1]) / self.time_constant
+        pressure_f = st[3]
+        self.wheel_acceleration = accel
+        self.wheel_cylinder_pressure = p_w
+        self.slip = st[5]
+        self.raw_slip = slip
+        self.friction = (self._inertia * accel + self._gain * pressure_f) * self._scale
+        self.time += dt
+        return self.friction
+
+
+# --------------------------------------------------------------------------- slip-target estimator
+
+@dataclass(frozen=True, slots=True)
+class SlipTargetEstimatorParams:
+    """Tuning of the online slip target (see the module docstring for the law).
+
+    initial: λ_c before the first estimate. minimum, maximum: bounds of λ_c.
+    relative_slope: κ, the d ln μ/dλ the target seeks (1/slip). climb_rate: the largest
+    |λ_c'|, 1/s. forgetting_time: time constant of the weighted regression, s.
+    min_variance: var(λ_f) below which the slope is not trusted (slip²).
+    dither_amplitude, dither_frequency: square dither added to λ_c (slip, Hz).
+    filter_time_constant: τ of the observer's F(s), s. min_speed: below it λ_c is held, m/s.
+    min_friction: μ̂ below which no braking is assumed and λ_c is held.
+    jump_threshold: |residual| (in μ) that restarts the regression.
+    model, delay: what the ECU knows (nominal plant, T(t)).
+    """
+
+    initial: float = 0.15
+    minimum: float = 0.05
+    maximum: float = 0.30
+    relative_slope: float = 0.6
+    climb_rate: float = 0.3
+    forgetting_time: float = 0.15
+    min_variance: float = 4e-6
+    max_variance: float = 3e-5
+    dither_amplitude: float = 0.0
+    dither_frequency: float = 6.0
+    filter_time_constant: float = 0.008
+    min_speed: float = 2.0
+    min_friction: float = 0.03
+    jump_threshold: float = 0.08
+    lead: float = 0.03
+    probe_rate: float = 0.0
+    probe_after: float = 0.2
+    model: ModelParams = NOMINAL
+    delay: DelaySchedule = PAPER_DELAY
+
+    def __post_init__(self) -> None:
+        require_range("slip_estimator.minimum", self.minimum, 0.0, 1.0, low_open=True)
+        require_range("slip_estimator.maximum", self.maximum, self.minimum, 1.0)
+        require_range("slip_estimator.initial", self.initial, self.minimum, self.maximum)
+        require_range("slip_estimator.relative_slope", self.relative_slope, 0.0, 100.0, low_open=True)
+        require_range("slip_estimator.climb_rate", self.climb_rate, 0.0, 100.0)
+        require_range("slip_estimator.forgetting_time", self.forgetting_time, 0.0, 10.0, low_open=True)
+        require_range("slip_estimator.min_variance", self.min_variance, 0.0, 1.0)
+        require_range("slip_estimator.dither_amplitude", self.dither_amplitude, 0.0, 0.2)
+        require_range("slip_estimator.dither_frequency", self.dither_frequency, 0.0, 500.0, low_open=True)
+        require_range("slip_estimator.filter_time_constant", self.filter_time_constant, 0.0, 1.0, low_open=True)
+        require_range("slip_estimator.min_speed", self.min_speed, 0.0, 50.0)
+        require_range("slip_estimator.min_friction", self.min_friction, 0.0, 2.0)
+        require_range("slip_estimator.jump_threshold", self.jump_threshold, 0.0, 10.0, low_open=True)
+        require_range("slip_estimator.lead", self.lead, 0.0, 1.0, low_open=True)
+        require_range("slip_estimator.probe_rate", self.probe_rate, 0.0, 10.0)
+        require_range("slip_estimator.probe_after", self.probe_after, 0.0, 10.0)
+
+    def with_values(self, values: Mapping[str, Any]) -> "SlipTargetEstimatorParams":
+        names = {f.name for f in fields(self)}
+        for key in values:
+            if key not in names:
+                raise ConfigError(f"slip_estimator.{key}", f"one of {', '.join(sorted(names))}")
+        return replace(self, **dict(values))
+
+
+class SlipTargetEstimator:
+    """``update(measurement, dt) -> slip_target``: the online slip target, no surface hint.
+
+    Attributes after ``update``: ``centre`` (λ_c), ``slope`` (b̂ = dμ/dλ), ``relative_slope``
+    (b̂/μ̄), ``friction`` (μ̂_f), ``excited`` (the regression was trusted this step).
+    """
+
+    def __init__(self, params: SlipTargetEstimatorParams = SlipTargetEstimatorParams()) -> None:
+        self.params = params
+        self.observer = FrictionObserver(params.model, params.delay, time_constant=params.filter_time_constant)
+        self.reset()
+
+    def reset(self) -> None:
+        p = self.params
+        self.observer.reset()
+        self.time = 0.0
+        self.centre = p.initial
+        self.slope = math.nan
+        self.relative_slope = math.nan
+        self.friction = 0.0
+        self.excited = False
+        self._alpha_dt = -1.0
+        self._alpha = 0.0
+        self._mean_slip = math.nan
+        self._mean_mu = 0.0
+        self._var = 0.0
+        self._cov = 0.0
+        self._weight = 0.0
+        self.restarts = 0
+        self._quiet = 0.0
+
+    def _restart_regression(self, slip: float, mu: float) -> None:
+        self._mean_slip = slip
+        self._mean_mu = mu
+        self._var = 0.0
+        self._cov = 0.0
+        self._weight = 0.0
+
+    def update(self, measurement: ControllerInput, dt: float) -> float:
+        """One step: the slip target to hand to the controller for this step."""
+        p = self.params
+        obs = self.observer
+        mu = obs.update(measurement.wheel_speed, measurement.chamber_pressure, measurement.vehicle_speed, dt)
+        slip = obs.slip
+        self.friction = mu
+        if dt != self._alpha_dt:
+            self._alpha = 1.0 - math.exp(-dt / p.forgetting_time)
+            self._alpha_dt = dt
+        braking = mu > p.min_friction and measurement.vehicle_speed > p.min_speed
+        self.excited = False
+        if braking:
+            if math.isnan(self._mean_slip):
+                self._restart_regression(slip, mu)
+            else:
+                # Residual against the current local line: a surface change restarts the fit.
+                line = self._mean_mu + (self._cov / self._var if self._var > p.min_variance else 0.0) * (
+                    slip - self._mean_slip)
+                if abs(mu - line) > p.jump_threshold and self._weight > 0.5:
+                    self.restarts += 1
+                    self._restart_regression(slip, mu)
+                a = self._alpha
+                dx = slip - self._mean_slip
+                dy = mu - self._mean_mu
+                self._mean_slip += a * dx
+                self._mean_mu += a * dy
+                self._var = (1.0 - a) * (self._var + a * dx * dx)
+                self._cov = (1.0 - a) * (self._cov + a * dx * dy)
+                self._weight = self._weight + a * (1.0 - self._weight)
+                if self._var > p.max_variance:
+                    # A large excursion (a near-lock) must not dominate the fit for long.
+                    scale = p.max_variance / self._var
+                    self._var *= scale
+                    self._cov *= scale
+            if self._var > p.min_variance and self._weight > 0.5:
+                slope = self._cov / self._var
+                mean_mu = self._mean_mu if self._mean_mu > p.min_friction else p.min_friction
+                rel = slope / mean_mu
+                self.slope = slope
+                self.relative_slope = rel
+                self.excited = True
+                kappa = p.relative_slope
+                step = p.climb_rate * math.tanh((rel - kappa) / kappa) * dt
+                c = self.centre + step
+                ceiling = slip + p.lead
+                if step > 0.0 and c > ceiling:
+                    c = max(self.centre, ceiling)
+                self.centre = p.minimum if c < p.minimum else (p.maximum if c > p.maximum else c)
+            if self.excited:
+                self._quiet = 0.0
+            else:
+                # A tight slip loop and a steady road give the fit nothing to learn from:
+                # drift toward lower slip (the stable side) until the motion excites it again.
+                self._quiet += dt
+                if p.probe_rate > 0.0 and self._quiet > p.probe_after:
+                    c = self.centre - p.probe_rate * dt
+                    self.centre = c if c > p.minimum else p.minimum
+        else:
+            self._mean_slip = math.nan
+        # Square dither around the centre (kept inside the bounds).
+        phase = (self.time * p.dither_frequency) % 1.0
+        target = self.centre + (p.dither_amplitude if phase < 0.5 else -p.dither_amplitude)
+        target = 0.0 if target < 0.0 else (1.0 if target > 1.0 else target)
+        self.time += dt
+        return target
+
+
+class EstimatedSlipTarget:
+    """A controller that runs ``SlipTargetEstimator`` before ``inner`` and ignores the hint.
+
+    ``name`` is the inner controller's; ``slip_target_mode`` is ``"estimate"``.
+    ``last_slip_target`` is the estimate handed to the inner controller at the last step.
+    """
+
+    slip_target_mode = "estimate"
+
+    def __init__(self, inner: Controller, params: SlipTargetEstimatorParams = SlipTargetEstimatorParams()) -> None:
+        # A controller that looks its friction curve up from the hint must stop doing so:
+        # an estimated target can equal a table value by chance.
+        ignore = getattr(inner, "ignore_surface_hint", None)
+        if callable(ignore):
+            ignore()
+        self.inner = inner
+        self.name = inner.name
+        self.estimator = SlipTargetEstimator(params)
+        self.last_slip_target = params.initial
+
+    def reset(self) -> None:
+        self.inner.reset()
+        self.estimator.reset()
+        self.last_slip_target = self.estimator.params.initial
+
+    def diagnostics(self) -> ControllerDiagnostics:
+        return self.inner.diagnostics()
+
+    def step(self, measurement: ControllerInput, dt: float) -> ValveCommand:
+        target = self.estimator.update(measurement, dt)
+        self.last_slip_target = target
+        return self.inner.step(ControllerInput(measurement.wheel_speed, measurement.chamber_pressure,
+                                               measurement.vehicle_speed, target), dt)
+
+
+def with_slip_target(controller: Controller, mode: str, *,
+                     params: SlipTargetEstimatorParams | None = None) -> Controller:
+    """``controller`` as is for ``mode == "hint"``; wrapped in ``EstimatedSlipTarget`` for ``"estimate"``.
+
+    Raises:
+        ConfigError: unknown mode.
+    """
+    if mode == "hint":
+        return controller
+    if mode == "estimate":
+        return EstimatedSlipTarget(controller, params if params is not None else SlipTargetEstimatorParams())
+    raise ConfigError("slip_target", f"one of {', '.join(SLIP_TARGET_MODES)}", mode)

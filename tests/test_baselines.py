@@ -1,0 +1,162 @@
+"""The baseline controllers: duties in range, the shared pieces exact where they should be,
+and whole-scenario stops without lock."""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from abs_common.frames import ValveCommand
+from abs_common.params import NOMINAL, PAPER_DELAY, SURFACES
+from ecu.base import ControllerInput
+from ecu.baselines import (DelayPredictor, LqrController, PiController, PressureLoop, RuleBasedController,
+                           SlidingModeController, SurfaceResolver, friction_and_slope, solve_care)
+from ecu.registry import FACTORIES, make_controller
+from ecu.slip_estimator import EstimatedSlipTarget, FrictionObserver
+from plant_sim.config import PlantConfig, SurfaceChange
+from plant_sim.model import Plant
+
+BASELINES = ("rule", "smc", "pi", "lqr")
+
+measurements = st.lists(
+    st.tuples(st.floats(0.0, 200.0), st.floats(0.0, 1.5e7), st.floats(0.0, 60.0),
+              st.sampled_from([0.05, 0.08, 0.16, 0.123, 0.0, 1.0])),
+    min_size=1, max_size=60)
+
+
+@pytest.mark.parametrize("name", BASELINES)
+@settings(max_examples=40, deadline=None)
+@given(seq=measurements)
+def test_duties_always_in_range(name, seq):
+    controller = make_controller(name)
+    for w, p, v, target in seq:
+        cmd = controller.step(ControllerInput(w, p, v, target), 1e-3)
+        assert isinstance(cmd, ValveCommand)
+        assert 0.0 <= cmd.inlet_duty <= 1.0 and 0.0 <= cmd.outlet_duty <= 1.0
+        assert math.isfinite(cmd.inlet_duty) and math.isfinite(cmd.outlet_duty)
+    d = controller.diagnostics()
+    assert d.theta_norm == 0.0
+
+
+@pytest.mark.parametrize("name", BASELINES)
+def test_reset_forgets_the_stop(name):
+    a = make_controller(name)
+    b = make_controller(name)
+    seq = [ControllerInput(130.0 - i * 0.1, 1e6 + i * 1e4, 40.0, 0.05) for i in range(50)]
+    for m in seq:
+        a.step(m, 1e-3)
+    a.reset()
+    assert [a.step(m, 1e-3) for m in seq] == [b.step(m, 1e-3) for m in seq]
+
+
+def test_registry_knows_every_controller_and_the_estimate_mode():
+    assert set(FACTORIES) >= {"ndo", "rule", "smc", "pi", "lqr"}
+    assert isinstance(make_controller("smc", slip_target="estimate"), EstimatedSlipTarget)
+    from abs_common.errors import ConfigError
+
+    with pytest.raises(ConfigError):
+        make_controller("smc", slip_target="guess")
+    with pytest.raises(ConfigError):
+        make_controller("pi", gains="paper")
+
+
+def test_friction_slope_is_the_derivative():
+    for s in SURFACES.values():
+        for lam in (0.01, 0.05, 0.2, 0.6):
+            mu, slope = friction_and_slope(s, lam)
+            assert mu == pytest.approx(s.friction(lam))
+            numeric = (s.friction(lam + 1e-6) - s.friction(lam - 1e-6)) / 2e-6
+            assert slope == pytest.approx(numeric, rel=1e-5, abs=1e-6)
+
+
+def test_care_solution_matches_scipy():
+    linalg = pytest.importorskip("scipy.linalg")
+    a = np.array([[-50.0, 0.4, 0.0], [0.0, -250.0, 0.0], [1.0, 0.0, 0.0]])
+    b = np.array([[0.0], [250.0], [0.0]])
+    q = np.diag([1e4, 0.0, 1e6])
+    r = np.array([[1e-5]])
+    assert np.allclose(solve_care(a, b, q, r), linalg.solve_continuous_are(a, b, q, r), rtol=1e-6)
+
+
+def _plant(surface="dry", speed=20.0, d2=()):
+    return Plant(PlantConfig(surfaces=(SurfaceChange(0.0, SURFACES[surface]),), initial_vehicle_speed=speed, d2=d2))
+
+
+def test_pressure_loop_tracks_a_step_within_30_ms():
+    plant = _plant()
+    loop = PressureLoop(model=NOMINAL)
+    reading = plant.reading()
+    trace = []
+    for _ in range(60):
+        inlet, outlet = loop.step(3.0e6, reading.chamber_pressure, 1e-3)
+        assert 0.0 <= inlet <= 1.0 and 0.0 <= outlet <= 1.0
+        reading = plant.step(ValveCommand(inlet, outlet), 1e-3)
+        trace.append(reading.chamber_pressure)
+    assert abs(trace[29] - 3.0e6) < 0.05e6
+    assert max(trace) < 3.3e6
+    assert abs(trace[-1] - 3.0e6) < 0.03e6
+
+
+def test_delay_predictor_sees_the_wheel_one_delay_ahead():
+    """With the true friction curve and no d1, the prediction from the ECU's x2 history
+    matches the plant T(t) later."""
+    plant = _plant("dry", 20.0)
+    predictor = DelayPredictor(NOMINAL, PAPER_DELAY)
+    surface = SURFACES["dry"]
+    dt = 1e-3
+    reading = plant.reading()
+    predictions = {}
+    actual = {}
+    for k in range(400):
+        t = k * dt
+        predictor.push(reading.chamber_pressure, dt)
+        if k >= 100 and k % 25 == 0:
+            predictions[k] = predictor.predict(reading.wheel_speed, reading.vehicle_speed, t, dt,
+                                               lambda lam: friction_and_slope(surface, lam))
+        actual[k] = (reading.wheel_speed, reading.vehicle_speed)
+        pressure = 2.5e6 + 0.8e6 * math.sin(2 * math.pi * 4 * t)
+        inlet = 1.0 if reading.chamber_pressure < pressure else 0.0
+        outlet = 0.0 if inlet else 0.3
+        reading = plant.step(ValveCommand(inlet, outlet), dt)
+    for k, (w_p, v_p, _) in predictions.items():
+        ahead = k + int(round(PAPER_DELAY.at(k * dt) / dt))
+        if ahead in actual:
+            assert w_p == pytest.approx(actual[ahead][0], abs=0.25)
+            assert v_p == pytest.approx(actual[ahead][1], abs=0.01)
+
+
+def test_surface_resolver_tells_snow_from_ice_by_the_observed_friction():
+    """Snow and ice share λ_opt = 0.05: the observer's μ̂ picks the curve."""
+    resolver = SurfaceResolver()
+    observer = FrictionObserver()
+    plant = _plant("ice", 15.0)
+    reading = plant.reading()
+    loop = PressureLoop()
+    chosen = None
+    for _ in range(300):
+        m = ControllerInput(reading.wheel_speed, reading.chamber_pressure, reading.vehicle_speed, 0.05)
+        observer.update(m.wheel_speed, m.chamber_pressure, m.vehicle_speed, 1e-3)
+        chosen = resolver.resolve(m, observer, 1e-3)
+        inlet, outlet = loop.step(0.3e6, reading.chamber_pressure, 1e-3)
+        reading = plant.step(ValveCommand(inlet, outlet), 1e-3)
+    assert chosen is not None and chosen.name == "ice"
+    assert resolver.resolve(ControllerInput(50.0, 1e6, 15.0, 0.16), observer, 1e-3).name == "dry"
+    assert resolver.resolve(ControllerInput(50.0, 1e6, 15.0, 0.123), observer, 1e-3) is None
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", BASELINES)
+def test_baseline_stops_the_paper_scenario_without_lock(name):
+    from abs_hil.sim import run_offline
+    from plant_sim.scenario import load_scenario
+
+    sc = load_scenario("paper")
+    result = run_offline(sc, make_controller(name, delay=sc.plant.delay))
+    m = result.metrics
+    assert m.vehicle_stopped
+    assert m.wheel_lock_s == 0.0, f"{name}: locked {m.wheel_lock_s:.3f} s above 15 km/h"
+    assert m.stop_distance_m < 175.0
+    if name != "rule":
+        assert m.slip_mae < 0.03
