@@ -7,6 +7,7 @@ import json
 import logging
 import math
 import signal
+import subprocess
 import sys
 import threading
 from pathlib import Path
@@ -39,6 +40,18 @@ def apply_realtime_from_args(args: argparse.Namespace, name: str) -> dict[str, l
     for item in refused:
         log.warning("refused: %s", item) if getattr(args, "sched", None) else log.info("refused: %s", item)
     return {"settings_applied": applied, "settings_refused": refused}
+
+
+def stop_process(proc: "subprocess.Popen", timeout: float = 10.0) -> int:
+    """SIGTERM (a clean stop: logs flushed, safe command sent), then SIGKILL after
+    ``timeout`` s; returns the exit code."""
+    if proc.poll() is None:
+        proc.terminate()
+    try:
+        return proc.wait(timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        return proc.wait()
 
 
 def setup_logging(verbose: int, name: str) -> None:

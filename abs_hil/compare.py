@@ -34,6 +34,7 @@ from abs_common.params import PAPER_DELAY, DelaySchedule
 from plant_sim.scenario import Scenario, load_scenario, resolve
 
 from . import acceptance as acc
+from .report import format_value
 
 DEFAULT_CONTROLLERS = ("ndo", "rule", "smc", "pi", "lqr")
 DEFAULT_MODES = ("hint", "estimate")
@@ -347,16 +348,6 @@ def compare(scenarios: Sequence[Scenario], controllers: Sequence[str] = DEFAULT_
 
 # --------------------------------------------------------------------------- Markdown
 
-def _f(value: Any, digits: int = 4) -> str:
-    if value is None or (isinstance(value, float) and not math.isfinite(value)):
-        return "—"
-    if isinstance(value, bool):
-        return "yes" if value else "no"
-    if isinstance(value, float):
-        return f"{value:.{digits}g}"
-    return str(value)
-
-
 def markdown(comp: Comparison) -> str:
     """The comparison as Markdown tables."""
     lines: list[str] = [f"# Controller comparison ({comp.transport}, dt = {comp.dt * 1e3:g} ms)", ""]
@@ -367,26 +358,26 @@ def markdown(comp: Comparison) -> str:
                   "|---|---|---|---|"]
         for (c, m), run in paper_runs.items():
             paper = PAPER_TABLE4.get(c, {}).get("slip_mae") if m == "hint" else None
-            lines.append(f"| {c} | {m} | {_f(run.metrics.slip_mae)} | {_f(paper)} |")
+            lines.append(f"| {c} | {m} | {format_value(run.metrics.slip_mae)} | {format_value(paper)} |")
         lines.append("")
     lines += ["## Stops", "",
               "| scenario | controller | slip target | slip MAE | stop distance, m | × ideal | stop time, s "
               "| d_m, m/s² | longest lock, s |",
               "|---|---|---|---|---|---|---|---|---|"]
     for row in comp.result_rows():
-        lines.append(f"| {row['scenario']} | {row['controller']} | {row['slip_target']} | {_f(row['slip_mae'])} "
-                     f"| {_f(row['stop_distance_m'], 5)} | {_f(row['stop_distance_vs_ideal'], 4)} "
-                     f"| {_f(row['stop_time_s'])} | {_f(row['mfdd'])} | {_f(row['longest_lock_s'])} |")
+        lines.append(f"| {row['scenario']} | {row['controller']} | {row['slip_target']} | {format_value(row['slip_mae'])} "
+                     f"| {format_value(row['stop_distance_m'], 5)} | {format_value(row['stop_distance_vs_ideal'], 4)} "
+                     f"| {format_value(row['stop_time_s'])} | {format_value(row['mfdd'])} | {format_value(row['longest_lock_s'])} |")
     lines += ["", "References (same plant): locked wheel = base braking from t = 0; ideal = analytic stop at each "
               "surface's friction peak.", "", "| scenario | locked, m | ideal, m | locked d_m | ideal d_m |",
               "|---|---|---|---|---|"]
     for name, ref in comp.references.items():
-        lines.append(f"| {name} | {_f(ref['locked_stop_distance_m'], 5)} | {_f(ref['ideal_stop_distance_m'], 5)} "
-                     f"| {_f(ref['locked_mfdd'])} | {_f(ref['ideal_mfdd'])} |")
+        lines.append(f"| {name} | {format_value(ref['locked_stop_distance_m'], 5)} | {format_value(ref['ideal_stop_distance_m'], 5)} "
+                     f"| {format_value(ref['locked_mfdd'])} | {format_value(ref['ideal_mfdd'])} |")
     if comp.adhesion:
         surfaces = list(acc.ADHESION_SURFACES)
         lines += ["", "## R13-H adhesion utilisation ε = z_AL/k_M (required ≥ 0.75)", "",
-                  "k_M (constant-pressure sweep): " + ", ".join(f"{s} {_f(comp.peaks[s].k, 3)}" for s in surfaces
+                  "k_M (constant-pressure sweep): " + ", ".join(f"{s} {format_value(comp.peaks[s].k, 3)}" for s in surfaces
                                                                   if s in comp.peaks), "",
                   "| controller | slip target | " + " | ".join(surfaces) + " |",
                   "|---|---|" + "---|" * len(surfaces)]
@@ -394,7 +385,7 @@ def markdown(comp: Comparison) -> str:
             cells = []
             for s in surfaces:
                 r = res.get(s)
-                cells.append("—" if r is None else f"{_f(r.epsilon, 3)}{'' if r.passed else ' ✗'}")
+                cells.append("—" if r is None else f"{format_value(r.epsilon, 3)}{'' if r.passed else ' ✗'}")
             lines.append(f"| {c} | {m} | " + " | ".join(cells) + " |")
     if comp.jumps:
         lines += ["", "## Friction jumps at ≈ 50 km/h (no lock > 50 ms above 15 km/h)", "",
@@ -402,8 +393,8 @@ def markdown(comp: Comparison) -> str:
                   "|---|---|---|---|---|---|"]
         for (c, m), items in comp.jumps.items():
             for j in items:
-                lines.append(f"| {c} | {m} | {j.scenario} ({j.direction}) | {_f(j.longest_lock_s)}"
-                             f"{'' if j.passed else ' ✗'} | {_f(j.time_to_high_decel_s)} | {_f(j.mean_decel_after)} |")
+                lines.append(f"| {c} | {m} | {j.scenario} ({j.direction}) | {format_value(j.longest_lock_s)}"
+                             f"{'' if j.passed else ' ✗'} | {format_value(j.time_to_high_decel_s)} | {format_value(j.mean_decel_after)} |")
     targets = comp.targets()
     if targets:
         lines += ["", "## Targets", ""]
@@ -423,7 +414,7 @@ def _target_text(value: Mapping[str, Any]) -> str:
 def _short(value: Any) -> str:
     if isinstance(value, Mapping):
         return ", ".join(f"{k} {_short(v)}" for k, v in value.items())
-    return _f(value) if isinstance(value, float) else str(value)
+    return format_value(value) if isinstance(value, float) else str(value)
 
 
 # --------------------------------------------------------------------------- plot
@@ -505,7 +496,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     """The ``compare`` handler. Raises ConfigError / AbsHilError (the CLI prints them)."""
     from abs_common.bus import bus_config_from_namespace
 
-    from .report import write_json
+    from .report import format_value, write_json
 
     if not 0.0 < args.dt <= 0.02:
         raise SystemExit(f"abs-hil compare: --dt: expected a step in (0, 0.02] s, but got {args.dt}")

@@ -44,6 +44,7 @@ from abs_common.faultinject import Fault, FaultyBus, InjectorNode
 from abs_common.frames import AbsMode
 
 from .metrics import stop_metrics
+from .report import format_value
 
 _ECU_SENDS = ("ValveCommand", "EcuStatus1", "EcuStatus2")
 
@@ -337,20 +338,10 @@ def _meets_targets(row: dict[str, Any]) -> bool:
     return bool(ok and row["detected"] and (row["detection_time_s"] or 0.0) <= row["detection_limit_s"] + 1e-9)
 
 
-def _fmt(value: Any, digits: int = 4) -> str:
-    if value is None or (isinstance(value, float) and math.isnan(value)):
-        return "—"
-    if isinstance(value, bool):
-        return "yes" if value else "no"
-    if isinstance(value, float):
-        return f"{value:.{digits}g}"
-    return str(value)
-
-
 def markdown(result: dict[str, Any]) -> str:
     base = result["baseline"]
     lines = [f"Fault campaign, scenario {result['scenario']}, dt = {result['dt'] * 1e3:g} ms, "
-             f"{result['clock']}. Baseline: slip MAE {base['slip_mae']:.5f}, stop {_fmt(base['stop_distance_m'])} m, "
+             f"{result['clock']}. Baseline: slip MAE {base['slip_mae']:.5f}, stop {format_value(base['stop_distance_m'])} m, "
              f"lock {base['wheel_lock_s']:.3f} s.", "",
              "| case | detected | detection ms | ECU mode | DTC | plant | slip MAE | stop m (Δ) | lock s (longest) | "
              "stopped | lost frames | targets |",
@@ -358,9 +349,9 @@ def markdown(result: dict[str, Any]) -> str:
     for r in result["cases"]:
         det = "—" if r["detection_time_s"] is None else f"{r['detection_time_s'] * 1e3:.0f}"
         delta = r.get("stop_distance_vs_baseline_m")
-        lines.append(f"| {r['name']} | {_fmt(r['detected'])} | {det} | {r['mode']} | {r['dtc']} | {r['plant_reaction']} | "
-                     f"{r['slip_mae']:.5f} | {_fmt(r['stop_distance_m'], 5)} ({'—' if delta is None else f'{delta:+.2f}'}) | "
-                     f"{r['wheel_lock_s']:.3f} ({r['longest_lock_s']:.3f}) | {_fmt(r['vehicle_stopped'])} | "
+        lines.append(f"| {r['name']} | {format_value(r['detected'])} | {det} | {r['mode']} | {r['dtc']} | {r['plant_reaction']} | "
+                     f"{r['slip_mae']:.5f} | {format_value(r['stop_distance_m'], 5)} ({'—' if delta is None else f'{delta:+.2f}'}) | "
+                     f"{r['wheel_lock_s']:.3f} ({r['longest_lock_s']:.3f}) | {format_value(r['vehicle_stopped'])} | "
                      f"{r['lost_frames']} | {'met' if r['meets_targets'] else 'NOT met'} |")
     return "\n".join(lines) + "\n"
 
@@ -383,7 +374,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def _cmd_faults(args: argparse.Namespace) -> int:
     import logging
 
-    from .report import write_json
+    from .report import format_value, write_json
 
     if not args.verbose:
         logging.getLogger("abs_hil").setLevel(logging.ERROR)
@@ -399,9 +390,9 @@ def _cmd_faults(args: argparse.Namespace) -> int:
 
     def progress(row: dict[str, Any]) -> None:
         det = "—" if row["detection_time_s"] is None else f"{row['detection_time_s'] * 1e3:.0f} ms"
-        print(f"  {row['name']:<26} detected {_fmt(row['detected']):<4} {det:>6}  mode {row['mode']:<9} "
-              f"dtc {row['dtc']:<20} slip_mae {row['slip_mae']:.5f}  stop {_fmt(row['stop_distance_m'], 5):>7} m  "
-              f"lock {row['wheel_lock_s']:.3f} s  stopped {_fmt(row['vehicle_stopped'])}  lost {row['lost_frames']}",
+        print(f"  {row['name']:<26} detected {format_value(row['detected']):<4} {det:>6}  mode {row['mode']:<9} "
+              f"dtc {row['dtc']:<20} slip_mae {row['slip_mae']:.5f}  stop {format_value(row['stop_distance_m'], 5):>7} m  "
+              f"lock {row['wheel_lock_s']:.3f} s  stopped {format_value(row['vehicle_stopped'])}  lost {row['lost_frames']}",
               flush=True)
 
     print(f"abs-hil faults: {args.scenario}, {len(cases)} cases", flush=True)

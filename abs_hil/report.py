@@ -9,13 +9,14 @@ from typing import Any, Mapping
 from abs_common.process import write_json  # noqa: F401  (re-exported for the commands)
 
 
-def _fmt(value: Any) -> str:
-    if value is None or (isinstance(value, float) and math.isnan(value)):
+def format_value(value: Any, digits: int = 4) -> str:
+    """A value for a table: — for none/NaN/inf, yes/no, floats to ``digits`` significant digits."""
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
         return "—"
     if isinstance(value, bool):
         return "yes" if value else "no"
     if isinstance(value, float):
-        return f"{value:.4g}" if abs(value) < 1e4 else f"{value:.0f}"
+        return f"{value:.{digits}g}" if abs(value) < 10 ** digits else f"{value:.0f}"
     return str(value)
 
 
@@ -25,7 +26,7 @@ def print_table(title: str, rows: Mapping[str, Any], *, units: Mapping[str, str]
     print(title)
     for key, value in rows.items():
         unit = units.get(key, "")
-        print(f"  {key:<{width}}  {_fmt(value)}{(' ' + unit) if unit else ''}")
+        print(f"  {key:<{width}}  {format_value(value)}{(' ' + unit) if unit else ''}")
 
 
 METRIC_UNITS = {

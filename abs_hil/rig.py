@@ -34,6 +34,7 @@ from abs_common.bus import open_bus, vcan_ready
 from abs_common.busload import frame_bits
 from abs_common.codec import default_codec
 from abs_common.errors import AbsHilError, BusFault
+from abs_common.process import stop_process
 
 from .metrics import StopMetrics, stop_metrics
 
@@ -119,12 +120,7 @@ def _remote_server() -> Iterator[str | None]:
             log.warning("python-can-remote server did not start: %s", (proc.stderr.read() if proc.stderr else "")[-500:])
         yield url
     finally:
-        proc.terminate()
-        try:
-            proc.wait(5)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+        stop_process(proc, 5.0)
 
 
 class FrameCounter(can.Listener):
@@ -276,12 +272,7 @@ def _run_processes(ecu_args: list[str], plant_args: list[str], timeout: float) -
         if code not in (0,):
             raise BusFault(f"the plant process exited with code {code}")
     finally:
-        ecu.terminate()
-        try:
-            ecu.wait(10)
-        except subprocess.TimeoutExpired:
-            ecu.kill()
-            ecu.wait()
+        stop_process(ecu, 10.0)
 
 
 def _run_in_process(ecu_args: list[str], plant_args: list[str], transport: Transport, timeout: float) -> None:

@@ -38,6 +38,8 @@ from array import array
 from pathlib import Path
 from typing import Any, Sequence
 
+from abs_common.process import stop_process
+
 STATS_KEYS = ("min", "p50", "p99", "p999", "max")
 REPORTED = ("wakeup_lateness_us", "compute_us", "read_us", "update_us", "write_us", "period_us",
             "sensor_to_actuator_us", "sensor_age_us", "bus_to_ecu_us", "round_trip_us")
@@ -526,12 +528,7 @@ def measure(bus: dict[str, Any], *, rate: float = 1000.0, seconds: float = 30.0,
                 ecu_proc.wait()
                 raise BusFault(f"the ECU process did not finish within {seconds + 60:g} s") from None
         finally:
-            peer_proc.terminate()
-            try:
-                peer_proc.wait(10)
-            except subprocess.TimeoutExpired:
-                peer_proc.kill()
-                peer_proc.wait()
+            stop_process(peer_proc, 10.0)
         meta = json.loads((work / "ecu.json").read_text()) if (work / "ecu.json").exists() else {}
         if code != 0 or "error" in meta:
             raise BusFault(f"the ECU process failed (exit {code}): {meta.get('error', 'see its stderr')}")
