@@ -120,6 +120,7 @@ class PlantNode:
         self.sensor_counter = 0
         self._next_counter = 0
         self.slip_counter = 0
+        self._last_hint_frame: bytes | None = None
         self.command: ValveCommand = DEENERGISED
         self.loop_stats: LoopStats | None = None
         self.wall_time = math.nan
@@ -155,7 +156,8 @@ class PlantNode:
         surface = plant.surface
         hint = SlipTargetHint(surface.slip_target, surface.code)
         if self.hints.due(plant.time, hint):
-            self._send("SlipTarget", self.codec.encode_slip_target(hint, self.slip_counter))
+            self._last_hint_frame = self.codec.encode_slip_target(hint, self.slip_counter)
+            self._send("SlipTarget", self._last_hint_frame)
             self.slip_counter = (self.slip_counter + 1) & 0xF
         self.sensor_counter = self._next_counter
         self._next_counter = (self._next_counter + 1) & 0xF
@@ -275,6 +277,11 @@ class PlantNode:
                 self.resends += 1
                 if self.steps == 0 and self.resends % 20 == 1:
                     log.info("waiting for the ECU (%.1f s)", now - first)
+                # The last hint goes again too, with its own counter: an ECU that started
+                # late (or lost it) gets the slip target this step was meant to see; one that
+                # has it sees a repeated counter and ignores it.
+                if self._last_hint_frame is not None:
+                    self._send("SlipTarget", self._last_hint_frame)
                 self._send_sensors(reading)
                 sent = now
         return None
@@ -409,6 +416,7 @@ class PlantNode:
         self.health = ReceiveHealth(self.codec, ("ValveCommand",), step=self.config.dt)
         self.hints = HintSender(self.codec.cycle_time("SlipTarget"))
         self.sensor_counter = self._next_counter = self.slip_counter = 0
+        self._last_hint_frame = None
         self.command = DEENERGISED
         self._last_command_time = -math.inf
         self.mode = MODE_WAITING

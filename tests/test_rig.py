@@ -120,10 +120,14 @@ def _node(module: str, *args: str, **kw) -> subprocess.Popen:
 
 
 def test_start_order_does_not_matter_plant_first(tmp_path):
+    """The plant starts first and re-sends its first frames until the ECU is up; the
+    ECU, a second late, must still see the t = 0 slip target: the run equals offline."""
+    import numpy as np
+
     with open_transport(prefer="remote") as transport:
         plant = _node("plant_sim", SHORT, *transport.args, "--clock", "lockstep", "--summary",
-                      str(tmp_path / "plant.json"))
-        time.sleep(1.0)                      # the plant waits, re-sending its first frame
+                      str(tmp_path / "plant.json"), "--trace", str(tmp_path / "trace.npz"))
+        time.sleep(1.0)                      # the plant waits, re-sending its first frames
         ecu = _node("ecu", *transport.args, "--clock", "lockstep")
         try:
             assert plant.wait(60) == 0
@@ -131,8 +135,11 @@ def test_start_order_does_not_matter_plant_first(tmp_path):
             ecu.send_signal(signal.SIGTERM)
             ecu.wait(10)
     summary = json.loads((tmp_path / "plant.json").read_text())
-    assert summary["steps"] == offline_quantised(SHORT).metrics.steps
+    offline = offline_quantised(SHORT)
+    assert summary["steps"] == offline.metrics.steps
     assert summary["resends"] >= 1
+    with np.load(tmp_path / "trace.npz") as trace:
+        assert trace["slip"].tolist() == offline.trace["slip"].tolist()
 
 
 def test_missing_ecu_is_reported_not_a_hang(tmp_path):
