@@ -272,7 +272,7 @@ def _run_processes(ecu_args: list[str], plant_args: list[str], timeout: float) -
         if code not in (0,):
             raise BusFault(f"the plant process exited with code {code}")
     finally:
-        stop_process(ecu, 10.0)
+        stop_process(ecu, 30.0)      # an emulated guest under a frame flood is slow to wind down
 
 
 def _run_in_process(ecu_args: list[str], plant_args: list[str], transport: Transport, timeout: float) -> None:

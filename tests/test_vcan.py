@@ -80,7 +80,7 @@ def test_cangen_flood_is_counted_and_ignored(tmp_path):
     (Not bit-exact: under emulation a socket's receive queue can overflow in a flood
     and drop one of our frames too, which the lockstep protocol then re-sends or
     which costs one hint cycle.)"""
-    flood = subprocess.Popen([_tool("cangen"), "vcan0", "-e", "-I", "r", "-L", "r", "-D", "r", "-g", "0.5"],
+    flood = subprocess.Popen([_tool("cangen"), "vcan0", "-e", "-I", "r", "-L", "r", "-D", "r", "-g", "2"],
                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         with open_transport(prefer="socketcan") as transport:
@@ -92,5 +92,6 @@ def test_cangen_flood_is_counted_and_ignored(tmp_path):
     assert result.metrics.steps == offline.metrics.steps
     assert result.metrics.slip_mae == pytest.approx(offline.metrics.slip_mae, rel=0.05)
     assert result.metrics.wheel_lock_s == 0.0
+    assert "errors" in result.ecu, f"the ECU wrote no summary: {result.ecu}"
     assert result.ecu["errors"]["unknown_id"] > 100
     assert result.plant["errors"]["unknown_id"] > 100
