@@ -22,6 +22,7 @@ import logging
 import math
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
@@ -142,7 +143,9 @@ class EcuNode:
         self.frames_sent = 0
         self.loop_stats: LoopStats | None = None
         self.first_command_time: float | None = None
-        self.sensor_to_command: list[float] = []      # s, sensor frame received → command sent
+        # s, sensor frame received → command sent; the newest 65 536 (a minute at 1 kHz),
+        # so a long bench run does not grow without bound.
+        self.sensor_to_command: deque[float] = deque(maxlen=1 << 16)
         self._sensor_rx_time = math.nan
         self._last_step_time = -math.inf
         self.slip_target_timeout = self.health.timeout["SlipTarget"]
