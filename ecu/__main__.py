@@ -11,7 +11,7 @@ import argparse
 import sys
 from typing import Sequence
 
-from abs_common.bus import add_bus_arguments, bus_config_from_namespace, open_bus
+from abs_common.bus import SupervisedBus, add_bus_arguments, bus_config_from_namespace
 from abs_common.errors import AbsHilError
 from abs_common.params import PAPER_DELAY, DelaySchedule
 from abs_common.process import (add_common_arguments, add_realtime_arguments, apply_realtime_from_args,
@@ -61,7 +61,7 @@ def main(argv: Sequence[str] | None = None, args: argparse.Namespace | None = No
                            stop_speed=args.stop_speed, default_slip_target=args.default_slip_target,
                            delay=delay, busy_wait=args.busy_wait_us * 1e-6, lockstep=args.clock == "lockstep")
         controller = make_controller(args.controller, gains=args.gains, delay=delay, slip_target=args.slip_target)
-        bus = open_bus(bus_config_from_namespace(args))
+        bus = SupervisedBus(bus_config_from_namespace(args))   # reopens if the interface goes away
     except AbsHilError as exc:
         print(f"ecu: {exc}", file=sys.stderr)
         return 2

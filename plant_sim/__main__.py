@@ -12,7 +12,7 @@ import argparse
 import sys
 from typing import Sequence
 
-from abs_common.bus import add_bus_arguments, bus_config_from_namespace, open_bus
+from abs_common.bus import SupervisedBus, add_bus_arguments, bus_config_from_namespace
 from abs_common.errors import AbsHilError
 from abs_common.process import (add_common_arguments, add_realtime_arguments, apply_realtime_from_args,
                                  setup_logging, stop_on_signals, write_json)
@@ -45,7 +45,7 @@ def main(argv: Sequence[str] | None = None, args: argparse.Namespace | None = No
         scenario = load_scenario(args.scenario)
         config = PlantNodeConfig(dt=args.dt, clock=args.clock, peer_timeout=args.peer_timeout,
                                  busy_wait=args.busy_wait_us * 1e-6)
-        bus = open_bus(bus_config_from_namespace(args))
+        bus = SupervisedBus(bus_config_from_namespace(args))   # reopens if the interface goes away
     except AbsHilError as exc:
         print(f"plant: {exc}", file=sys.stderr)
         return 2

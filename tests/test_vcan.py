@@ -95,3 +95,41 @@ def test_cangen_flood_is_counted_and_ignored(tmp_path):
     assert "errors" in result.ecu, f"the ECU wrote no summary: {result.ecu}"
     assert result.ecu["errors"]["unknown_id"] > 100
     assert result.plant["errors"]["unknown_id"] > 100
+
+
+def test_the_bus_survives_vcan0_deleted_and_recreated():
+    """The interface disappears under a running bus and comes back: the loss is
+    counted, nothing escapes, and the supervised bus reopens and receives again."""
+    from abs_common.bus import SupervisedBus
+
+    ip = _tool("ip")
+    probe = can.Message(arbitration_id=0x7AB, data=b"\x01", is_extended_id=False)
+    sup = SupervisedBus({"interface": "socketcan", "channel": "vcan0"}, first_retry=0.001, max_retry=0.05)
+    try:
+        subprocess.run([ip, "link", "delete", "vcan0"], check=True)
+        for _ in range(100):
+            sup.recv(0.01)
+            try:
+                sup.send(probe)
+            except can.CanError:
+                pass
+            if sup.down:
+                break
+        assert sup.down and sup.faults >= 1
+    finally:
+        subprocess.run([ip, "link", "add", "dev", "vcan0", "type", "vcan"], check=False)
+        subprocess.run([ip, "link", "set", "up", "vcan0"], check=True)
+    peer = can.Bus(interface="socketcan", channel="vcan0")
+    try:
+        deadline = time.monotonic() + 10
+        while sup.down and time.monotonic() < deadline:
+            sup.recv(0.01)
+        assert not sup.down and sup.reopens >= 1
+        got = None
+        while got is None and time.monotonic() < deadline:
+            peer.send(can.Message(arbitration_id=0x321, data=b"\x02", is_extended_id=False))
+            got = sup.recv(0.2)
+        assert got is not None and got.arbitration_id == 0x321
+    finally:
+        peer.shutdown()
+        sup.shutdown()
