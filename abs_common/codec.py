@@ -904,12 +904,16 @@ class Codec:
         return SlipTargetHint(float(values["slip_target"]), int(values["surface"]))
 
     def encode_plant_truth(self, truth: PlantTruth) -> bytes:
-        """PlantTruth → PlantTruth payload (slip, friction, surface, p_w, distance);
-        strict: saturate out-of-range values first. Raises CodecError."""
+        """PlantTruth → PlantTruth payload (slip, friction, surface, p_w, distance).
+
+        A diagnostic frame: each value is saturated into its signal's range first, as
+        the DBC's comment for PlantTruth prescribes. Raises CodecError (not a number).
+        """
+        values = self.saturate("PlantTruth", {
+            "slip": truth.slip, "friction": truth.friction, "surface": truth.surface_code,
+            "wheel_cylinder_pressure": truth.wheel_cylinder_pressure, "vehicle_distance": truth.distance})
         try:
-            return self._enc_truth(slip=truth.slip, friction=truth.friction, surface=truth.surface_code,
-                                   wheel_cylinder_pressure=truth.wheel_cylinder_pressure,
-                                   vehicle_distance=truth.distance)
+            return self._enc_truth(**values)
         except CodecError:
             raise
         except (TypeError, ValueError, OverflowError) as exc:

@@ -175,11 +175,7 @@ class PlantNode:
 
     def _send_truth(self) -> None:
         codec = self.codec
-        truth = self.plant.truth()
-        values = codec.saturate("PlantTruth", {
-            "slip": truth.slip, "friction": truth.friction, "surface": truth.surface_code,
-            "wheel_cylinder_pressure": truth.wheel_cylinder_pressure, "vehicle_distance": truth.distance})
-        self._send("PlantTruth", codec.encode("PlantTruth", values))
+        self._send("PlantTruth", codec.encode_plant_truth(self.plant.truth()))
         status = codec.saturate("PlantStatus", {
             "valve_timeouts": min(self.valve_timeouts, 255), "e2e_errors": min(self.health.e2e_errors, 255),
             "unknown_frames": min(self.health.errors["unknown_id"] + self.health.errors["wrong_length"], 255),

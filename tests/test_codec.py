@@ -458,3 +458,18 @@ def test_generated_source_is_available():
     source = FAST.generated_source("PlantSensors")
     assert "def encode_" in source and "def decode_" in source
     assert SLOW.generated_source("PlantSensors") == ""
+
+
+def test_plant_truth_is_saturated_into_the_dbc_range_not_rejected():
+    from abs_common.codec import default_codec
+    from abs_common.frames import PlantTruth
+
+    codec = default_codec()
+    truth = PlantTruth(time=1.0, slip=1.5, friction=-3.0, surface_code=3, surface_name="dry",
+                       wheel_cylinder_pressure=4e7, caliper_momentum=0.0, caliper_displacement=0.0,
+                       distance=1e6, vehicle_speed=10.0)
+    values = codec.decode(codec.frame_id("PlantTruth"), codec.encode_plant_truth(truth)).values
+    assert values["slip"] == codec.signal_range("PlantTruth", "slip")[1]
+    assert values["friction"] == codec.signal_range("PlantTruth", "friction")[0]
+    assert values["wheel_cylinder_pressure"] == codec.signal_range("PlantTruth", "wheel_cylinder_pressure")[1]
+    assert values["vehicle_distance"] == codec.signal_range("PlantTruth", "vehicle_distance")[1]
