@@ -14,7 +14,7 @@ import math
 import time as _time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -105,23 +105,33 @@ class TraceRecorder:
 
 def offline_ecu(scenario: Scenario, dt: float = 1e-3, *, controller: str = "ndo", gains: str = "tuned",
                 slip_target: str = "hint", delay_model: str | None = None,
-                delay_nominal: float | None = None) -> EcuCore:
+                delay_nominal: float | None = None, information: str = "ecu",
+                values: Mapping[str, Any] | None = None) -> EcuCore:
     """The ECU an offline run of ``scenario`` uses: what ``python -m ecu`` builds from the
     same choices (``ecu.config``), told the scenario's delay and stop speed, as the rig
     tells the ECU process. ``delay_model``/``delay_nominal``: the delay the ECU knows
     (``ecu.estimation.delay``; None: the sensor preset's model, the 0.02 s calibration value).
+    ``information``: ``ecu`` (what the ECU process receives; the default, as in the ECU
+    process) or ``oracle`` (smc, pi, lqr look the true surface's curve up by the hint among
+    the table's and the scenario's, ``ecu.registry``); ``values``: parameters changed from
+    the preset (the tuning protocol's candidates, ``ecu.registry.controller_params``).
 
     Raises:
-        ConfigError: an unknown controller, gain preset, slip-target mode or delay model, or a bad dt.
+        ConfigError: an unknown controller, gain preset, slip-target mode, delay model,
+            information or key, or a bad dt.
     """
     from ecu.config import build_core, ecu_config
+    from ecu.registry import make_controller
 
-    values = {"dt": dt, "clock": "lockstep", "stop_speed": scenario.stop_speed, "delay": scenario.plant.delay,
-              "controller": controller, "gains": gains, "slip_target": slip_target, "delay_model": delay_model,
-              **ecu_sensor_settings(scenario)}
+    settings = {"dt": dt, "clock": "lockstep", "stop_speed": scenario.stop_speed, "delay": scenario.plant.delay,
+                "controller": controller, "gains": gains, "slip_target": slip_target, "delay_model": delay_model,
+                **ecu_sensor_settings(scenario)}
     if delay_nominal is not None:
-        values["delay_nominal"] = delay_nominal
-    return build_core(ecu_config(values))
+        settings["delay_nominal"] = delay_nominal
+    config = ecu_config(settings)
+    surfaces = [change.surface for change in scenario.plant.surfaces] if information == "oracle" else []
+    return build_core(config, make_controller(controller, gains=gains, delay=config.known_delay,
+                                              information=information, values=values, surfaces=surfaces))
 
 
 def ecu_sensor_settings(scenario: Scenario) -> dict:

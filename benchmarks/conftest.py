@@ -34,3 +34,8 @@ def pytest_terminal_summary(terminalreporter):
         tr.section("cantools / generated fast codec (× slower)")
         for name, ratio in ratios:
             tr.write_line(f"  {name:<48} {ratio:8.1f}×")
+    scipy_care = _MEDIANS_US.get("care[scipy]")
+    ham_care = _MEDIANS_US.get("care[hamiltonian]")
+    if scipy_care and ham_care:
+        tr.section("LQR CARE: scipy / Hamiltonian (× slower)")
+        tr.write_line(f"  {'care':<48} {scipy_care / ham_care:8.1f}×")

@@ -82,10 +82,10 @@ from abs_common.params import ModelParams
 
 from .base import ControllerDiagnostics, ControllerInput
 from .history import PressureHistory
-from .ndo_params import PAPER_GAINS, PRESETS, TUNED_GAINS, X3_ESTIMATES, NdoParams
+from .ndo_params import ABLATIONS, FAMILY_GAINS, PAPER_GAINS, PRESETS, TUNED_GAINS, X3_ESTIMATES, NdoParams
 
-__all__ = ["PAPER_GAINS", "PRESETS", "TUNED_GAINS", "X3_ESTIMATES", "NdoController", "NdoParams",
-           "caliper_first_order_hold"]
+__all__ = ["ABLATIONS", "FAMILY_GAINS", "PAPER_GAINS", "PRESETS", "TUNED_GAINS", "X3_ESTIMATES", "NdoController",
+           "NdoParams", "caliper_first_order_hold"]
 
 
 _S_LIMIT = 1.0 - 1e-9
@@ -159,7 +159,7 @@ class NdoController:
         p = prm.model
         self._discrete_dt = dt
         self._inv_dt = 1.0 / dt
-        self._s_decay = math.exp(-prm.n1 / prm.n2 * dt)
+        self._s_decay = math.exp(-prm.n1 / prm.n2 * dt) if prm.delay_compensator else 1.0
         self._s_gain = (1.0 - self._s_decay) * self._g1 / prm.n1
         self._filter_decay = math.exp(-dt / prm.tau)
         if self._expm is not None:
