@@ -53,14 +53,11 @@ import numpy as np
 from scipy.optimize import brentq
 
 from abs_common.errors import ConfigError
+from abs_common.frames import SENSOR_PRESETS
 from abs_common.params import NOMINAL, SYMBOL_TO_FIELD, Surface, require_range
 from abs_common.wire import SurfaceCode
 
 from .scenario import Scenario, scenario_from_dict, write_scenario
-
-SENSOR_PRESETS: tuple[str, ...] = ("ideal",)
-"""The sensor presets the plant knows: today only ``ideal`` (the plant's readings as they
-are). The sensors issue adds ``production`` here, the one list ``--sensors`` is checked against."""
 
 GENERATOR_VERSION = 1
 """Part of every spec's hash: bump it when a change to the drawing makes other scenarios
@@ -309,8 +306,8 @@ def _parse(data: Mapping[str, Any], source: str | None) -> FamilySpec:
 
     sensors_table = data.get("sensors", {})
     if isinstance(sensors_table, Mapping) and "seed" in sensors_table:
-        raise ConfigError("sensors.seed", "no sensor seed: the plant has no sensor models yet (seeds come with "
-                          "the sensors issue)")
+        raise ConfigError("sensors.seed", "no seed: each scenario's sensor seed comes from the family's seed and "
+                          "the scenario's index")
     sensors = _table(data, "sensors", {"preset"}).get("preset", SENSOR_PRESETS[0])
     if sensors not in SENSOR_PRESETS:
         raise ConfigError("sensors.preset", f"one of {', '.join(SENSOR_PRESETS)}", sensors)
@@ -472,18 +469,44 @@ def scenario_dict(spec: FamilySpec, index: int) -> dict[str, Any]:
 
 
 def apply_sensors_preset(data: dict[str, Any], preset: str) -> dict[str, Any]:
-    """The seam for the sensors issue: a scenario's tables with the sensor preset written in.
-
-    The scenario schema has no ``[sensors]`` table yet and ``ideal`` (the only preset) is what
-    the plant does without one, so this returns ``data`` unchanged. When the schema gains
-    ``[sensors]``, set ``data["sensors"] = {"preset": preset, ...}`` here (and the seed).
+    """A scenario's tables with the sensor preset written in: nothing for ``ideal`` (exact
+    sensors, what the plant does without a ``[sensors]`` table), else ``[sensors]`` with the
+    preset and the scenario's own noise seed (``scenario_sensor_seed``).
 
     Raises:
         ConfigError: a preset the plant does not know.
     """
     if preset not in SENSOR_PRESETS:
         raise ConfigError("sensors", f"one of {', '.join(SENSOR_PRESETS)}", preset)
+    if preset != "ideal":
+        data["sensors"] = {"preset": preset, "seed": scenario_sensor_seed(data["name"])}
     return data
+
+
+def scenario_sensor_seed(name: str) -> int:
+    """A scenario's sensor noise seed, from its name (a family's scenario is named by the
+    family and its index): every scenario of a family has noise of its own, and the same
+    scenario the same noise whichever way it gets the production preset (drawn so, or a
+    sweep's ``--sensors production`` on an ideal family, ``with_family_sensors``)."""
+    import hashlib
+
+    return int.from_bytes(hashlib.blake2b(name.encode(), digest_size=8).digest(), "big") >> 1
+
+
+def with_family_sensors(scenario: Scenario, preset: str) -> Scenario:
+    """``scenario`` with sensor preset ``preset`` (``Scenario.with_sensors``); a change of
+    preset gives it its own noise seed (``scenario_sensor_seed``).
+
+    Raises:
+        ConfigError: a preset the plant does not know.
+    """
+    if preset == scenario.sensor_preset:
+        return scenario
+    from dataclasses import replace
+
+    changed = scenario.with_sensors(preset)
+    sensors = replace(changed.plant.sensors, seed=scenario_sensor_seed(scenario.name))
+    return replace(changed, plant=replace(changed.plant, sensors=sensors))
 
 
 def draw_scenario(spec: FamilySpec, index: int) -> Scenario:

@@ -194,8 +194,8 @@ def test_the_spec_hash_follows_the_values_not_the_layout():
     ({"disturbances": {"d2": {"peak_fraction": [0.0, 0.2]}}}, "disturbances.d2.peak_fraction[1]", "[0, 0.15]"),
     ({"disturbances": {"d1": {"peak_fraction": [0.0, 0.11]}}}, "disturbances.d1.peak_fraction[1]", "[0, 0.1]"),
     ({"grade": {"angle": [0.0, 0.05]}}, "grade", "no road grade yet"),
-    ({"sensors": {"preset": "ideal", "seed": 3}}, "sensors.seed", "no sensor models yet"),
-    ({"sensors": {"preset": "production"}}, "sensors.preset", "one of ideal"),
+    ({"sensors": {"preset": "ideal", "seed": 3}}, "sensors.seed", "the family's seed and"),
+    ({"sensors": {"preset": "lidar"}}, "sensors.preset", "one of ideal, production"),
     ({"mismatch": {"k_x": 0.1}}, "mismatch.k_x", "unknown key"),
     ({"initial": {"vehicle_speed": [0.5, 30.0]}}, "initial.vehicle_speed", "above stop_speed"),
     ({"seed": -1}, "seed", "[0, 2**63)"),
@@ -215,3 +215,21 @@ def test_a_bad_spec_is_refused_naming_the_key(change, key, fragment):
         family_from_dict(data, source="spec.toml")
     message = str(info.value)
     assert message.startswith(f"spec.toml: {key}: ") and fragment in message and "\n" not in message
+
+
+def test_a_production_family_gives_each_scenario_noise_of_its_own_and_a_sweep_the_same():
+    """Drawn with the production preset, scenarios carry distinct sensor seeds; switching an
+    ideal family's scenario to production (a sweep's --sensors) gives it the same seed."""
+    from dataclasses import replace
+
+    from plant_sim.family import draw_scenario, load_family, with_family_sensors
+
+    ideal = load_family("evaluation")
+    production = replace(ideal, sensors="production")
+    drawn = [draw_scenario(production, i) for i in range(3)]
+    assert all(s.sensor_preset == "production" for s in drawn)
+    assert len({s.plant.sensors.seed for s in drawn}) == 3
+    switched = with_family_sensors(draw_scenario(ideal, 1), "production")
+    assert switched.plant.sensors == drawn[1].plant.sensors
+    assert draw_scenario(ideal, 1).sensor_preset == "ideal"
+

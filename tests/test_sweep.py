@@ -128,7 +128,7 @@ def test_bad_options_are_refused_in_one_line_before_any_work(capsys, tmp_path):
         (["--controllers", "ndo,ndo:tuned"], "each once"),
         (["--gains", "nope"], "--gains: expected a preset name"),
         (["--slip-target", "hint,hint"], "--slip-target"),
-        (["--sensors", "production"], "--sensors: expected comma-separated names from ideal"),
+        (["--sensors", "ideal,lidar"], "--sensors: expected comma-separated names from ideal, production"),
         (["--count", "0"], "--count: expected an integer in [1, 100000]"),
         (["--workers", "0"], "--workers"),
         (["--time-limit", "0"], "--time-limit"),
@@ -422,6 +422,16 @@ def test_a_cell_with_values_runs_the_preset_with_them_changed(client, texts):
     assert len(by_values) == 2
     bad = [r for r in rows if r["status"] == "error"]
     assert len(bad) == 1 and "no_such_gain" in bad[0]["error"]
+
+
+def test_a_production_cell_runs_the_production_sensors_and_its_row_says_so(client, texts):
+    first = "evaluation-00000.toml"
+    cells = [Cell(first, "ndo", "estimate", "ideal"), Cell(first, "ndo", "estimate", "production")]
+    rows = run_cells(client, cells, texts, CONTEXT, dt=1e-3, time_limit=120.0).rows
+    assert [r["status"] for r in rows] == ["ok", "ok"], rows
+    by_sensors = {r["sensors"]: r for r in rows}
+    assert set(by_sensors) == {"ideal", "production"}
+    assert by_sensors["ideal"]["stop_distance_m"] != by_sensors["production"]["stop_distance_m"]
 
 
 def test_the_breakdown_pairs_each_cell_with_the_reference_per_condition_bin():

@@ -98,10 +98,12 @@ def compute_cell(request: dict[str, Any]) -> dict[str, Any]:
     """Run one stop; ``{"metrics": {...}, "cpu_time_s": …}`` (the child's CPU time for the cell:
     with the wall time it shows how much of a core the cell had), or ``{"error": "Type: message"}``
     if it raised.
-    (The sensors preset is checked, not applied: ``ideal`` is the plant as it is.)"""
+    The scenario runs with the cell's sensor preset (``plant_sim.family.with_family_sensors``:
+    the scenario's own noise seed; a production run gets the preset's free-rolling lead-in,
+    and every metric counts from the brake onset)."""
     started = time.process_time()
     try:
-        from plant_sim.family import SENSOR_PRESETS
+        from abs_common.frames import SENSOR_PRESETS
 
         from ..sim import offline_ecu, run_offline
 
@@ -109,12 +111,14 @@ def compute_cell(request: dict[str, Any]) -> dict[str, Any]:
             raise ValueError(f"sensors preset {request['sensors']!r} is not one of {', '.join(SENSOR_PRESETS)}")
         if request["information"] not in INFORMATION:
             raise ValueError(f"information {request['information']!r} is not one of {', '.join(INFORMATION)}")
-        scenario = _scenario(request["scenario_toml"])
+        from plant_sim.family import with_family_sensors
+
+        scenario = with_family_sensors(_scenario(request["scenario_toml"]), request["sensors"])
         dt = request["dt"]
         ecu = offline_ecu(scenario, dt, controller=request["controller"], gains=request.get("gains", "tuned"),
                           slip_target=request["slip_target"], information=request["information"],
                           values=request.get("values") or None)
-        result = run_offline(scenario, ecu, dt)
+        result = run_offline(scenario, ecu, dt, record="metrics")
         return {"metrics": result.metrics.as_dict(), "cpu_time_s": time.process_time() - started}
     except Exception as exc:   # (a cell's failure is its row, whatever it is)
         return {"error": error_text(exc)}
