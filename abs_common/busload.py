@@ -42,8 +42,9 @@ from __future__ import annotations
 import argparse
 import math
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, NamedTuple, Sequence
+from typing import Any, NamedTuple
 
 from .codec import FrameKind, frame_kind, load_database
 from .codec.schema import FD_LENGTHS, sensor_preset
@@ -144,7 +145,7 @@ class BusLoad:
         for the data phase of FD frames with bit rate switch; default ``bitrate``)."""
         return sum(m.percent(bitrate, data_bitrate) for m in self.messages)
 
-    def at_step(self, dt: float, design_step: float = 1e-3) -> "BusLoad":
+    def at_step(self, dt: float, design_step: float = 1e-3) -> BusLoad:
         """The load when the rig steps at ``dt``: the step frames (GenMsgCycleTime equal to
         the design step, "every plant step") go out once per ``dt``; the others keep their
         cycle, but none goes out more often than once a step."""

@@ -23,7 +23,8 @@ a bad frame: a receive loop can never die of one.
 from __future__ import annotations
 
 import enum
-from typing import Any, Iterable
+from collections.abc import Iterable
+from typing import Any
 
 from .codec import Codec, Decoded, FrameLengthError, UnknownFrameError
 
@@ -68,7 +69,7 @@ class ReceiveHealth:
         # clock's rounding (0.004 − 0.001 > 0.003) cannot decide it.
         self._limit = {name: timeout * (1.0 + 1e-6) for name, timeout in self.timeout.items()}
         self.frames: dict[int, int] = {}                 # every frame seen, by arbitration ID
-        self.errors: dict[str, int] = {kind: 0 for kind in ERROR_KINDS}
+        self.errors: dict[str, int] = dict.fromkeys(ERROR_KINDS, 0)
         self.errors_by_message: dict[str, dict[str, int]] = {}
         self.last_counter: dict[str, int] = {}
         self.last_valid: dict[str, float] = {}

@@ -18,8 +18,8 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from typing import Callable, Iterator
 
 Clock = Callable[[], float]
 
@@ -43,7 +43,7 @@ class Tick:
     index: int
     scheduled: float
     now: float
-    loop: "FixedRateLoop"
+    loop: FixedRateLoop
 
     @property
     def lateness(self) -> float:

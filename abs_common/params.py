@@ -30,9 +30,10 @@ p0         supply_pressure             Pa
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, fields, replace
 from types import ModuleType
-from typing import Any, ClassVar, Mapping, TypeVar
+from typing import Any, ClassVar, TypeVar
 
 from .errors import ConfigError
 from .wire import SurfaceCode
@@ -164,7 +165,7 @@ class ModelParams:
         """C_d2·A_2/C_f·sqrt(2/ρ): g3(x2) = outlet_gain·sqrt(x2), Pa/s per sqrt(Pa)."""
         return self.outlet_discharge_coeff * self.outlet_orifice_area / self.chamber_compliance * math.sqrt(2.0 / self.fluid_density)
 
-    def with_overrides(self, overrides: Mapping[str, Any], *, source: str | None = None) -> "ModelParams":
+    def with_overrides(self, overrides: Mapping[str, Any], *, source: str | None = None) -> ModelParams:
         """Return a copy with overrides given by paper symbol (``J``, ``k_p``, ``C_f``…)
         or by field name.
 

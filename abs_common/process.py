@@ -12,8 +12,9 @@ import signal
 import subprocess
 import sys
 import threading
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
 
 from .errors import ConfigError
 
@@ -70,7 +71,7 @@ def apply_realtime_from_args(args: argparse.Namespace, name: str) -> dict[str, l
     return {"settings_applied": applied, "settings_refused": refused}
 
 
-def stop_process(proc: "subprocess.Popen", timeout: float = 10.0) -> int:
+def stop_process(proc: subprocess.Popen, timeout: float = 10.0) -> int:
     """SIGTERM (a clean stop: logs flushed, safe command sent), then SIGKILL after
     ``timeout`` s; returns the exit code."""
     if proc.poll() is None:
@@ -98,7 +99,7 @@ def stop_on_signals() -> StopEvent:
     its ``signal`` names the signal."""
     stop = StopEvent()
 
-    def _handler(signum: int, frame: Any) -> None:  # noqa: ARG001
+    def _handler(signum: int, frame: Any) -> None:
         if stop.signal is None:
             stop.signal = signal.Signals(signum).name
         stop.set()

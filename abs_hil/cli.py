@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import argparse
 import sys
-from typing import Callable, Sequence
+from collections.abc import Callable, Sequence
 
 from abs_common.errors import AbsHilError, RunFailed
 from ecu.config import add_delay_model_arguments

@@ -44,7 +44,7 @@ def decode_log(path: str | Path) -> dict[str, dict[str, np.ndarray]]:
             try:
                 message = db.get_message_by_frame_id(msg.arbitration_id)
                 values = message.decode(msg.data, decode_choices=False, scaling=True)
-            except (KeyError, ValueError, Exception):  # noqa: B014  (unknown IDs, bad lengths)
+            except (KeyError, ValueError, Exception):  # unknown IDs, bad lengths
                 unknown += 1
                 continue
             table = columns.setdefault(message.name, {"timestamp": []})

@@ -5,8 +5,8 @@ matplotlib is imported here only, never on the ECU's or the plant's import path.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Mapping
 
 import numpy as np
 

@@ -30,7 +30,7 @@ def main(argv: list[str] | None = None) -> int:
                           receive_own_messages=False)
     stop = threading.Event()
 
-    def _stop(signum, frame):  # noqa: ARG001
+    def _stop(signum, frame):
         stop.set()
         threading.Thread(target=server.shutdown, daemon=True).start()
 

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import math
-from pathlib import Path
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
-from abs_common.process import write_json  # noqa: F401  (re-exported for the commands)
+from abs_common.process import write_json
+
+__all__ = ["format_value", "print_table", "METRIC_UNITS", "write_json"]   # write_json: re-exported for the commands
 
 
 def format_value(value: Any, digits: int = 4) -> str:

@@ -35,9 +35,10 @@ import tempfile
 import threading
 import time
 import uuid
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterator, Sequence
+from typing import Any
 
 import can
 import numpy as np
@@ -66,7 +67,7 @@ class Transport:
     args: list[str]
     in_process: bool = False
     bitrate: float = 500_000.0
-    server: "subprocess.Popen[str] | None" = None
+    server: subprocess.Popen[str] | None = None
 
 
 def _args_from_config(config: dict[str, Any]) -> list[str]:
@@ -146,7 +147,7 @@ def check_explicit_bus(config: dict[str, Any]) -> None:
 
 
 @contextlib.contextmanager
-def _remote_server() -> Iterator[tuple[str | None, "subprocess.Popen[str]"]]:
+def _remote_server() -> Iterator[tuple[str | None, subprocess.Popen[str]]]:
     with tempfile.TemporaryFile(mode="w+") as errors:
         proc = subprocess.Popen([sys.executable, "-m", "abs_hil.remote_server", "--port", "0"],
                                 stdout=subprocess.PIPE, stderr=errors, text=True, process_group=0,
@@ -423,17 +424,17 @@ class ChildProcesses:
     PID in their environment (``abs_common.process.die_with_parent``), watched, and
     stopped — SIGTERM, then SIGKILL after a bounded wait — on every exit path."""
 
-    def __init__(self, leader: "subprocess.Popen[str] | None" = None, *, env: dict[str, str] | None = None) -> None:
+    def __init__(self, leader: subprocess.Popen[str] | None = None, *, env: dict[str, str] | None = None) -> None:
         self.env = env or {}                   # added to the children's environment (the key file's path)
         self.children: list[tuple[str, subprocess.Popen[Any]]] = []
         self.watched: list[tuple[str, subprocess.Popen[Any]]] = []
         self.group = leader.pid if leader is not None else 0
 
-    def watch(self, name: str, proc: "subprocess.Popen[Any]") -> None:
+    def watch(self, name: str, proc: subprocess.Popen[Any]) -> None:
         """Watch a process another owner stops (the transport server: ``open_transport``)."""
         self.watched.append((name, proc))
 
-    def start(self, name: str, args: Sequence[str]) -> "subprocess.Popen[bytes]":
+    def start(self, name: str, args: Sequence[str]) -> subprocess.Popen[bytes]:
         proc = subprocess.Popen([sys.executable, *args], process_group=self.group,
                                 env={**os.environ, **self.env, PARENT_ENV: str(os.getpid())})
         if not self.group:
@@ -441,7 +442,7 @@ class ChildProcesses:
         self.children.append((name, proc))
         return proc
 
-    def dead(self) -> tuple[str, "subprocess.Popen[Any]", int] | None:
+    def dead(self) -> tuple[str, subprocess.Popen[Any], int] | None:
         """The first child (or watched process) that has exited, with its code."""
         for name, proc in (*self.children, *self.watched):
             code = proc.poll()

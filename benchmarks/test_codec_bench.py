@@ -13,8 +13,9 @@ by hand as the nodes did, the cost each node pays per frame it sends.
 from __future__ import annotations
 
 import sys
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import can
 import cantools.autosar
@@ -25,7 +26,7 @@ from abs_common.frames import AbsMode, SensorReading, SlipTargetHint, ValveComma
 from abs_common.health import ReceiveHealth
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))     # the oracle lives with the tests
-from codec_oracle import OracleCodec  # noqa: E402
+from codec_oracle import OracleCodec
 
 CODECS: dict[str, Codec] = {"fast": default_codec(), "cantools": OracleCodec()}
 READING = SensorReading(123.45, 7.5e6, 33.3)

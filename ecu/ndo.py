@@ -73,8 +73,9 @@ Discretisation and guards (docs/design-decisions.md, docs/controller-tuning.md):
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from operator import mul as _mul
-from typing import Any, Callable
+from typing import Any
 
 from abs_common.errors import ConfigError
 from abs_common.frames import AbsMode, ValveCommand

@@ -33,9 +33,9 @@ ECU's core, ``ecu.core.EcuCore``.
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import replace
-from typing import Any, Callable
+from typing import Any
 
 from abs_common.errors import ConfigError
 from abs_common.params import PAPER_DELAY, DelaySchedule, Params, Surface

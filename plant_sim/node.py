@@ -24,9 +24,9 @@ import math
 import threading
 import time
 from array import array
-from dataclasses import dataclass
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import can
 import numpy as np
@@ -115,7 +115,7 @@ class PlantNode:
         self.sent: dict[str, int] = {}            # frames handed to the bus, by message
         self._closed = False
 
-    def __enter__(self) -> "PlantNode":
+    def __enter__(self) -> PlantNode:
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -8,8 +8,9 @@ offline runner all build the emulated hardware through ``build_plant``.
 from __future__ import annotations
 
 import argparse
+from collections.abc import Mapping
 from dataclasses import dataclass, fields
-from typing import Any, Mapping
+from typing import Any
 
 from abs_common.errors import ConfigError
 from abs_common.params import require_range

@@ -11,8 +11,9 @@ byte-equal to cantools. Not for production (10× slower); it lives with the test
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import cantools
 import cantools.autosar

@@ -310,7 +310,7 @@ def test_bad_alive_counter_raises(codec, counter):
 
 def test_counter_on_unprotected_message_raises(codec):
     with pytest.raises(CodecError, match="no E2E alive counter"):
-        codec.encode("PlantStatus", {k: 0 for k in codec.signals("PlantStatus")}, 1)
+        codec.encode("PlantStatus", dict.fromkeys(codec.signals("PlantStatus"), 0), 1)
 
 
 def test_counter_modulus_is_the_dbc_counter_width(codec):

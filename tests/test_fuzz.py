@@ -10,7 +10,6 @@ from hypothesis import strategies as st
 from abs_common.codec import CodecError, default_codec
 from abs_common.health import FrameStatus, ReceiveHealth
 from ecu.node import EcuConfig, EcuNode
-from ecu.registry import make_controller
 from plant_sim.node import PlantNode, PlantNodeConfig
 from plant_sim.scenario import load_scenario
 

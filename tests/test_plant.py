@@ -211,7 +211,7 @@ PRESSURE_TOL = 1e3       # Pa
 WHEEL_TOL = 1e-3         # rad/s
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def accuracy_reference(name: str) -> tuple[PlantConfig, tuple, Reference]:
     """(config, commands, Radau reference) of one accuracy case, computed once per session."""
     cfg, steps, pattern = ACCURACY_CASES[name]

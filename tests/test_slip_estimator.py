@@ -1,13 +1,11 @@
 """The online slip target: its pieces exact where they should be, and convergence near the peak."""
 
-import math
-
 import numpy as np
 import pytest
 
 from abs_common.errors import ConfigError
 from abs_common.frames import ValveCommand
-from abs_common.params import PAPER_DELAY, SURFACES
+from abs_common.params import SURFACES
 from ecu.base import ControllerInput
 from ecu.baselines import PressureLoop
 from ecu.slip_estimator import FrictionObserver, SlipTargetEstimator, SlipTargetEstimatorParams

@@ -11,7 +11,8 @@ range checks and rounding cantools applies, and the profile 2 CRC unrolled over
 from __future__ import annotations
 
 import operator
-from typing import Any, Callable, Mapping, NamedTuple
+from collections.abc import Callable, Mapping
+from typing import Any, NamedTuple
 
 from ..errors import CodecError
 from .crc import CRC8_PAIR_TABLE, CRC8_TABLE

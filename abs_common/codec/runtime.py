@@ -9,9 +9,10 @@ from __future__ import annotations
 import functools
 import inspect
 import os
+from collections.abc import Mapping
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any, Mapping, NamedTuple, TypeVar
+from typing import Any, NamedTuple, TypeVar
 
 import can
 import cantools

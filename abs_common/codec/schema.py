@@ -13,9 +13,10 @@ from __future__ import annotations
 import keyword
 import math
 import os
+from collections.abc import Mapping
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any, Mapping, NamedTuple
+from typing import Any, NamedTuple
 
 import cantools
 
@@ -289,7 +290,7 @@ def _message_problems(message: Any) -> list[str]:
             return problems
         if not 0 <= data_id <= 255:
             problems.append(f"{name}: attribute E2EDataID in 0..255")
-        for suffix, bits in (("_CRC", range(0, 8)), ("_Counter", range(8, 12))):
+        for suffix, bits in (("_CRC", range(8)), ("_Counter", range(8, 12))):
             try:
                 signal = message.get_signal_by_name(name + suffix)
             except KeyError:

@@ -24,7 +24,7 @@ def summarize(samples: Any) -> dict[str, float | int | None]:
     x = np.asarray(samples, dtype=float).ravel()
     x = x[np.isfinite(x)]
     if x.size == 0:
-        return {**{k: None for k in STATS_KEYS}, "mean": None, "n": 0}
+        return {**dict.fromkeys(STATS_KEYS), "mean": None, "n": 0}
     p50, p99, p999 = np.percentile(x, [50.0, 99.0, 99.9])
     return {"min": float(x.min()), "p50": float(p50), "p99": float(p99), "p999": float(p999),
             "max": float(x.max()), "mean": float(x.mean()), "n": int(x.size)}

@@ -57,9 +57,9 @@ the predictor drifts by several rad/s over one delay and the slip error grows te
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import replace
-from typing import Any, Callable
+from typing import Any
 
 from abs_common.params import DelaySchedule, Params
 

@@ -4,7 +4,7 @@ holds a slip, and which surface's curve applies (``SurfaceResolver``)."""
 from __future__ import annotations
 
 import math
-from typing import Callable, Mapping
+from collections.abc import Callable, Mapping
 
 from abs_common.params import SURFACES, ModelParams, Surface
 from abs_common.wire import SurfaceCode

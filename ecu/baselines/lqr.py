@@ -4,7 +4,7 @@ re-solved per speed bin (the CARE solved from the Hamiltonian's stable subspace,
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from typing import Any, Callable, ClassVar
+from typing import ClassVar
 
 from abs_common.params import NOMINAL, PAPER_DELAY, DelaySchedule, ModelParams, Params, require_range
 

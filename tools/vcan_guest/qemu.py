@@ -214,7 +214,7 @@ class Relay(threading.Thread):
         while self.conn is None:
             try:
                 self.conn, _ = self.listener.accept()
-            except socket.timeout:
+            except TimeoutError:
                 if self.give_up.is_set():
                     return   # QEMU exited without ever connecting
             except OSError:
