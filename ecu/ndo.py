@@ -282,7 +282,7 @@ class NdoController:
         self._r2 -= dt * vs2 * (f2 + realised + gamma2 * d2_hat - alpha_bar_rate)
         gain = eta_dt * z1
         keep = 1.0 - eta_dt * leak
-        self._theta = [keep * w + gain * r for w, r in zip(theta, regressor)]
+        self._theta = [keep * w + gain * r for w, r in zip(theta, regressor)]  # noqa: B905  (one weight a centre; strict= stops mypyc's native zip)
         s = s_decay * s + s_gain * (x2_delayed - x2)
         self._s = s if -_S_LIMIT < s < _S_LIMIT else math.copysign(_S_LIMIT, s)
 

@@ -66,7 +66,7 @@ def cantools_functions(layout: Layout, message: Any) -> Compiled:
         counter = None
         if protected:
             counter, args = (args[0], args[1:]) if args else (kwargs.pop("counter"), ())
-        values = dict(zip(layout.data_signals, args))
+        values = dict(zip(layout.data_signals, args, strict=False))   # positional: the first signals, the rest by name
         values.update(kwargs)
         return encode_map(values, counter)
 

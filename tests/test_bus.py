@@ -9,6 +9,7 @@ live bus and restarted on the same port.
 from __future__ import annotations
 
 import errno
+import itertools
 import logging
 import os
 import signal
@@ -230,7 +231,7 @@ def test_backoff_doubles_while_the_interface_stays_away_then_a_clear_bus_fault(c
             for _ in range(1000):
                 now[0] += 0.0005
                 sup.recv(0.0)
-        gaps = [round(b - a, 6) for a, b in zip(attempts, attempts[1:])]
+        gaps = [round(b - a, 6) for a, b in itertools.pairwise(attempts)]
         assert gaps[:4] == [0.002, 0.004, 0.004, 0.004]        # doubled, then capped at max_retry
         assert attempts[-1] >= 0.02 and attempts[-2] < 0.02    # given up at the first attempt past the bound
         message = str(info.value)
@@ -369,9 +370,9 @@ def test_a_killed_remote_server_is_a_bounded_bus_fault(server, caplog):
         assert cpu < 0.5 * wall
         # The attempts followed the backoff (1 ms doubling, capped at 0.5 s) and ended
         # with the first attempt past the bound.
-        gaps = [b - a for a, b in zip(attempts[1:], attempts[2:])]
+        gaps = [b - a for a, b in itertools.pairwise(attempts[1:])]
         schedule = [min(0.001 * 2 ** i, 0.5) for i in range(1, len(gaps) + 1)]
-        assert all(gap >= want - 1e-3 for gap, want in zip(gaps, schedule)), (gaps, schedule)
+        assert all(gap >= want - 1e-3 for gap, want in zip(gaps, schedule, strict=True)), (gaps, schedule)
         assert len(attempts) - 1 <= 11                      # 1+2+…+512 ms, 0.5 s: past 1 s by the 11th
         message = str(fault)
         assert message.startswith(f"CAN bus remote {url} lost: down for ")
@@ -451,5 +452,5 @@ def test_a_notifier_on_a_dying_bus_reports_the_bus_fault_without_spinning(server
         notifier.stop()
         sup.shutdown()
     assert all(isinstance(exc, BusFault) for _, exc in errors[:4])
-    gaps = [b - a for (a, _), (b, _) in zip(errors[:4], errors[1:4])]
+    gaps = [b - a for (a, _), (b, _) in itertools.pairwise(errors[:4])]
     assert all(gap >= 0.05 - 1e-3 for gap in gaps), gaps      # each repeat slept the Notifier's timeout

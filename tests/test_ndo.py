@@ -175,7 +175,7 @@ def test_ndo1_and_network_together_converge_to_the_disturbance():
     ctl = _wheel_on_a_dyno(TUNED_GAINS, d1)
     d = ctl.diagnostics()
     psi = 1.0 - NOMINAL.wheel_radius * (d.z1 + d.wheel_speed_target + ctl.compensator) / 20.0
-    approx = sum(w * r for w, r in zip(ctl.theta, ctl.regressor(psi)))
+    approx = sum(w * r for w, r in zip(ctl.theta, ctl.regressor(psi), strict=True))
     assert any(abs(w) > 1e-3 for w in ctl.theta)          # the network did learn something
     assert TUNED_GAINS.gamma1 * d.d1_estimate + approx == pytest.approx(d1, rel=0.01)
 

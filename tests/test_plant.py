@@ -309,7 +309,7 @@ def test_modal_propagator_matches_expm(caliper):
             exact = scipy_linalg.expm(aug) @ np.r_[y0, q0, a1, 2 * a2]
             u = modes.to_modes(*y0)
             out = []
-            for s, b, uj in zip(modes.eigenvalues, modes.betas, u):
+            for s, b, uj in zip(modes.eigenvalues, modes.betas, u, strict=True):
                 e, w0, wm, we = collocation_weights(s, b, span, h)
                 out.append(e * uj + w0 * q0 + wm * qm + we * qe)
             ours = np.array(modes.from_modes(out[0].real, out[1], out[2]))
@@ -561,7 +561,7 @@ def test_the_history_reads_ahead_without_changing_a_bit(delay, monkeypatch):
     def run() -> list:
         plant = Plant(cfg)
         out = []
-        for command, dt in zip(commands, dts):
+        for command, dt in zip(commands, dts, strict=True):
             plant.step(command, float(dt))
             out.append(plant.state)
         return out
@@ -693,7 +693,7 @@ def test_before_the_onset_the_valves_move_nothing_and_after_it_the_brake_is_the_
         lead.step(command, DT)
         fresh.step(command, DT)
         assert lead.braking
-        for a, b in zip(lead.state[:5], fresh.state[:5]):
+        for a, b in zip(lead.state[:5], fresh.state[:5], strict=True):
             assert a == pytest.approx(b, rel=1e-9, abs=1e-9)
     assert lead.state[2] > 1e5
 

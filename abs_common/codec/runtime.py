@@ -92,13 +92,13 @@ class Codec:
         self._db = db
         self._layouts = tuple(layout_of(m) for m in db.messages)
         compiled = self._compile(self._layouts)
-        self._compiled = {layout.name: c for layout, c in zip(self._layouts, compiled)}
+        self._compiled = {layout.name: c for layout, c in zip(self._layouts, compiled, strict=True)}
         self._layout_by_name = {layout.name: layout for layout in self._layouts}
-        self._encode_maps = {layout.name: c.encode_map for layout, c in zip(self._layouts, compiled)}
+        self._encode_maps = {layout.name: c.encode_map for layout, c in zip(self._layouts, compiled, strict=True)}
         self._decoders = {layout.frame_id: (layout.length, c.decode, layout.name)
-                          for layout, c in zip(self._layouts, compiled)}
+                          for layout, c in zip(self._layouts, compiled, strict=True)}
         specs = {}
-        for message, layout in zip(db.messages, self._layouts):
+        for message, layout in zip(db.messages, self._layouts, strict=True):
             kind = frame_kind(message, db)
             cycle = message.cycle_time
             assert cycle is not None                  # validate() requires GenMsgCycleTime
@@ -310,7 +310,7 @@ class Codec:
         """Names of the signals of ``decoded`` outside their DBC min/max (cold path, for logs)."""
         layout = self._layout(decoded.name)
         bad = []
-        for signal, (r_lo, r_hi) in zip(layout.signals, layout.raw_bounds):
+        for signal, (r_lo, r_hi) in zip(layout.signals, layout.raw_bounds, strict=True):
             value = decoded.values[signal.name]
             raw = round((value - signal.conversion.offset) / signal.conversion.scale)
             if not r_lo <= raw <= r_hi and raw not in (signal.conversion.choices or {}):

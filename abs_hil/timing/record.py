@@ -90,7 +90,7 @@ class StepColumns:
     def columns(self, offset: float) -> dict[str, array[float]]:
         """The recorded steps, by column; ``sensor_bus`` moved from the bus's wall clock
         to the monotonic one with ``offset`` (``wall_offset()``)."""
-        out = {name: col[:self.n] for name, col in zip(STEP_COLUMNS, self._cols)}
+        out = {name: col[:self.n] for name, col in zip(STEP_COLUMNS, self._cols, strict=True)}
         out["sensor_bus"] = array("d", (bus_to_monotonic(t, offset) for t in out["sensor_bus"]))
         return out
 

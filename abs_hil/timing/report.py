@@ -46,7 +46,7 @@ def plot_histograms(report: dict[str, Any], path: str | Path, title: str) -> Non
     keys = [k for k in ("wakeup_lateness_us", "compute_us", "period_us", "sensor_to_actuator_us",
                         "sensor_age_us", "round_trip_us") if k in samples and report[k]["n"]]
     fig, axes = plt.subplots(len(keys), 1, figsize=(8, 2.2 * len(keys)), squeeze=False)
-    for ax, key in zip(axes[:, 0], keys):
+    for ax, key in zip(axes[:, 0], keys, strict=True):
         x = np.asarray(samples[key], dtype=float)
         x = x[np.isfinite(x)]
         neg = int((x <= 0).sum())

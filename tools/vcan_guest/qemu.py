@@ -129,7 +129,7 @@ class Guest:
         virtio-serial port (much faster than an emulated UART)."""
         ttys = {"stdout": "/dev/ttyS1", "stderr": "/dev/ttyS2"}
         return {name: ttys[name] if is_tty else f"vcan-guest.{name}"
-                for name, is_tty in zip(STREAMS, self.tty)}
+                for name, is_tty in zip(STREAMS, self.tty, strict=True)}
 
 
 def qemu_command(g: Guest) -> list[str]:
@@ -252,7 +252,7 @@ def run(g: Guest, *, timeout: float) -> int:
     QEMU is killed on every path out."""
     qemu_cmd = qemu_command(g)
     relays = []
-    for name, host_stream in zip(STREAMS, (sys.stdout, sys.stderr)):
+    for name, host_stream in zip(STREAMS, (sys.stdout, sys.stderr), strict=True):
         listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
         listener.bind(str(g.socket_path(name)))
         listener.listen(1)
