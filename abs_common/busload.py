@@ -175,8 +175,8 @@ def check_step_fits(dt: float, bitrate: float, data_bitrate: float | None = None
         per_second = sum(m.percent(bitrate, data_bitrate) * m.period for m in step)   # % at a 1 s step
         fastest = per_second / max(100.0 - cyclic, 1e-9)
         raise ConfigError(option, f"a step the bus can carry: at {dt:g} s the rig's frames need {percent:.0f} % "
-                          f"of {bitrate / 1e3:g} kbit/s (the DBC's bus-load computation); {math.ceil(fastest * 1e6) / 1e6:g} s or "
-                          "longer fits", dt)
+                          f"of {bitrate / 1e3:g} kbit/s (the DBC's bus-load computation); "
+                          f"{math.ceil(fastest * 1e6) / 1e6:g} s or longer fits", dt)
     return percent
 
 

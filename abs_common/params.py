@@ -158,12 +158,14 @@ class ModelParams:
     @property
     def inlet_gain(self) -> float:
         """C_d1·A_1/C_f·sqrt(2/ρ): g2(x2) = inlet_gain·sqrt(p0 − x2), Pa/s per sqrt(Pa)."""
-        return self.inlet_discharge_coeff * self.inlet_orifice_area / self.chamber_compliance * math.sqrt(2.0 / self.fluid_density)
+        return (self.inlet_discharge_coeff * self.inlet_orifice_area / self.chamber_compliance
+                * math.sqrt(2.0 / self.fluid_density))
 
     @property
     def outlet_gain(self) -> float:
         """C_d2·A_2/C_f·sqrt(2/ρ): g3(x2) = outlet_gain·sqrt(x2), Pa/s per sqrt(Pa)."""
-        return self.outlet_discharge_coeff * self.outlet_orifice_area / self.chamber_compliance * math.sqrt(2.0 / self.fluid_density)
+        return (self.outlet_discharge_coeff * self.outlet_orifice_area / self.chamber_compliance
+                * math.sqrt(2.0 / self.fluid_density))
 
     def with_overrides(self, overrides: Mapping[str, Any], *, source: str | None = None) -> ModelParams:
         """Return a copy with overrides given by paper symbol (``J``, ``k_p``, ``C_f``…)

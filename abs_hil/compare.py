@@ -130,7 +130,8 @@ class BusRunner:
         safe = re.sub(r"[^A-Za-z0-9._-]", "_", scenario.name)
         return write_scenario(scenario, self.workdir / f"{self._written:03d}-{safe}.toml")
 
-    def __call__(self, scenario: Scenario, controller: str, mode: str, dt: float, information: str = "ecu") -> RunRecord:
+    def __call__(self, scenario: Scenario, controller: str, mode: str, dt: float,
+                 information: str = "ecu") -> RunRecord:
         from ecu.registry import split_spec
 
         from .rig import run_on_bus
@@ -410,9 +411,9 @@ def markdown(comp: Comparison) -> str:
                   "|---|---|---|---|---|---|"]
         for (c, g, i, m), items in comp.jumps.items():
             for j in items:
-                lines.append(f"| {label(c, g, i)} | {m} | {j.scenario} ({j.direction}) | {format_value(j.longest_lock_s)}"
-                             f"{'' if j.passed else ' ✗'} | {format_value(j.time_to_high_decel_s)} "
-                             f"| {format_value(j.mean_decel_after)} |")
+                lines.append(f"| {label(c, g, i)} | {m} | {j.scenario} ({j.direction}) "
+                             f"| {format_value(j.longest_lock_s)}{'' if j.passed else ' ✗'} "
+                             f"| {format_value(j.time_to_high_decel_s)} | {format_value(j.mean_decel_after)} |")
     targets = comp.targets()
     if targets:
         lines += ["", "## Targets", ""]

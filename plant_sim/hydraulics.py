@@ -125,7 +125,9 @@ def caliper_modes(params: ModelParams) -> CaliperModes:
     import numpy as np  # set-up only
 
     inverse = np.linalg.inv(np.array(rows, dtype=complex))
-    matrix = ((0.0, -a, 0.0), (params.piston_area, -r, -params.caliper_stiffness), (0.0, 1.0 / params.caliper_mass, 0.0))
+    matrix = ((0.0, -a, 0.0),
+              (params.piston_area, -r, -params.caliper_stiffness),
+              (0.0, 1.0 / params.caliper_mass, 0.0))
     return CaliperModes(
         eigenvalues=(0j, s1, s2),
         betas=(rows[0][0], rows[1][0], rows[2][0]),

@@ -192,7 +192,8 @@ def test_a_dbc_whose_layout_does_not_match_names_file_and_what_is_missing(tmp_pa
 @pytest.mark.parametrize("kwargs, key", [
     (dict(dt=-1e-3), "dt"), (dict(dt=1.0), "dt"), (dict(trigger="sometimes"), "trigger"),
     (dict(stop_speed=-1.0), "stop_speed"), (dict(peer_timeout=0.0), "peer_timeout"),
-    (dict(default_slip_target=2.0), "default_slip_target"), (dict(clock="lockstep", trigger="timer"), "trigger"), (dict(dt=1e-9), "dt"),
+    (dict(default_slip_target=2.0), "default_slip_target"), (dict(clock="lockstep", trigger="timer"), "trigger"),
+    (dict(dt=1e-9), "dt"),
 ])
 def test_bad_ecu_config(kwargs, key):
     with pytest.raises(ConfigError) as info:

@@ -52,8 +52,9 @@ def test_the_most_severe_state_in_one_frame_wins_and_counters_are_read():
     assert set(frame.classes) == {"bus_off", "error_passive"} and frame.state is ControllerState.BUS_OFF
     assert (frame.tx_errors, frame.rx_errors) == (200, 3)
     # Counters alone give the state by the ISO thresholds (96: warning, 128: passive).
-    assert decode_error_frame(bs.CAN_ERR_PROT | bs.CAN_ERR_CNT, bytes([0] * 6 + [96, 0])).state is ControllerState.WARNING
-    assert decode_error_frame(bs.CAN_ERR_PROT | bs.CAN_ERR_CNT, bytes([0] * 6 + [0, 128])).state is ControllerState.PASSIVE
+    counters = bs.CAN_ERR_PROT | bs.CAN_ERR_CNT
+    assert decode_error_frame(counters, bytes([0] * 6 + [96, 0])).state is ControllerState.WARNING
+    assert decode_error_frame(counters, bytes([0] * 6 + [0, 128])).state is ControllerState.PASSIVE
     assert decode_error_frame(bs.CAN_ERR_PROT, bytes(8)).state is None
 
 

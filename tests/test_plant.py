@@ -225,7 +225,8 @@ def accuracy_case(request):
 
 
 def _errors(states: np.ndarray, ref: Reference) -> tuple[float, float]:
-    return float(np.max(np.abs(states[:, 2] - ref.states[:, 2]))), float(np.max(np.abs(states[:, 0] - ref.states[:, 0])))
+    return (float(np.max(np.abs(states[:, 2] - ref.states[:, 2]))),
+            float(np.max(np.abs(states[:, 0] - ref.states[:, 0]))))
 
 
 # --------------------------------------------------------------------------- accuracy
@@ -245,7 +246,8 @@ def test_matches_radau_reference(accuracy_case):
     assert pressure_error <= PRESSURE_TOL, (name, pressure_error)
     assert wheel_error <= WHEEL_TOL, (name, wheel_error)
     assert np.max(np.abs(states[:, 1] - ref.states[:, 1])) <= 1e-4          # v, m/s
-    assert np.max(np.abs(states[:, 4] - ref.states[:, 4])) <= PRESSURE_TOL * NOMINAL.piston_area / NOMINAL.caliper_stiffness
+    piston_tol = PRESSURE_TOL * NOMINAL.piston_area / NOMINAL.caliper_stiffness      # x4, m: PRESSURE_TOL as travel
+    assert np.max(np.abs(states[:, 4] - ref.states[:, 4])) <= piston_tol
     assert np.max(np.abs(states[:, 5] - ref.states[:, 5])) <= 1e-4          # distance, m
     # The modal caliper states and the wheel-cylinder pressure agree too.
     t_end = ref.times[-1]

@@ -61,7 +61,8 @@ def _start_run(tmp_path: Path, *extra: str, **popen: object) -> subprocess.Popen
                             env={**os.environ, "TMPDIR": str(tmp_path / "tmp")}, **popen)
 
 
-def _wait_for_children(parent: subprocess.Popen[bytes], roles: tuple[str, ...], timeout: float = 60.0) -> dict[str, int]:
+def _wait_for_children(parent: subprocess.Popen[bytes], roles: tuple[str, ...],
+                       timeout: float = 60.0) -> dict[str, int]:
     """The pids of the run's children by role, once all are up (and the plant has run a while)."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:

@@ -327,7 +327,8 @@ def test_a_bad_sensor_value_names_its_key_and_range(key, value, expected):
 
 
 def test_the_ideal_preset_takes_no_sensor_keys_and_unknown_keys_are_named():
-    with pytest.raises(ConfigError, match=r"sensors\.accel_bias: expected no sensor parameters with preset = \"ideal\""):
+    with pytest.raises(ConfigError,
+                       match=r"sensors\.accel_bias: expected no sensor parameters with preset = \"ideal\""):
         SensorsConfig.from_table({"preset": "ideal", "accel_bias": 0.2})
     with pytest.raises(ConfigError, match=r"sensors\.teeth: expected one of .*unknown key"):
         SensorsConfig.from_table({"preset": "production", "teeth": 48})

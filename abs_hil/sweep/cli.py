@@ -240,8 +240,8 @@ def run_command(args: argparse.Namespace) -> int:
 
 
 def _finish(spec: Any, out: Path, count: int, specs: list[tuple[str, str]], modes: list[str], sensors: list[str],
-            infos: list[str], wanted: list[Cell], earlier: list[dict[str, Any]], computed: list[dict[str, Any]], *, completed: bool,
-            workers: int, wall: float, startup: float, time_limit: float, scheduler: str | None,
+            infos: list[str], wanted: list[Cell], earlier: list[dict[str, Any]], computed: list[dict[str, Any]], *,
+            completed: bool, workers: int, wall: float, startup: float, time_limit: float, scheduler: str | None,
             identity: dict[str, str], json_path: str | None) -> dict[str, Any]:
     """Write the rows table (every row in the journal) and the summary JSON (the cells asked for)."""
     from abs_common.process import write_json

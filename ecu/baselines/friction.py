@@ -23,8 +23,8 @@ def friction_and_slope(surface: Surface, slip: float) -> tuple[float, float]:
 
 def equilibrium_torque(model: ModelParams, friction: float, slip: float) -> float:
     """T_b that holds λ constant (λ̇ = 0, d1 = 0): μ·F_z·(Φ + J·(1 − λ)/(m·Φ)), N·m."""
-    return friction * model.normal_force * (model.wheel_radius
-                                            + model.wheel_inertia * (1.0 - slip) / (model.quarter_mass * model.wheel_radius))
+    return friction * model.normal_force * (
+        model.wheel_radius + model.wheel_inertia * (1.0 - slip) / (model.quarter_mass * model.wheel_radius))
 
 
 class SurfaceResolver:

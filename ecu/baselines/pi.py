@@ -50,7 +50,8 @@ TUNED = PiParams()
 """``tuned``: the original tuning (docs/baselines.md: coordinate descent on the paper scenario
 and its two mismatch variants)."""
 
-FAMILY = replace(TUNED, proportional=172.4, integral=1957.0, pressure=replace(TUNED.pressure, bandwidth=1600.0, reference_time_constant=0.0005))
+FAMILY = replace(TUNED, proportional=172.4, integral=1957.0,
+                 pressure=replace(TUNED.pressure, bandwidth=1600.0, reference_time_constant=0.0005))
 """``family``: the tuning protocol on the tuning family (docs/tuning-protocol.md): ``abs-hil tune
 pi --budget 600 --scenarios 20`` from ``tuned``: 15 candidates, J 1.0913 (tuned) →
 1.0730 (best, candidate 14), values to 4 significant digits."""
