@@ -217,7 +217,7 @@ def test_caliper_first_order_hold_is_exact(dt):
     columns = []
     for x0, u0, du in (((1.0, 0.0), 0.0, 0.0), ((0.0, 1.0), 0.0, 0.0), ((0.0, 0.0), 1.0, 0.0),
                        ((0.0, 0.0), 0.0, 1.0)):
-        sol = integrate.solve_ivp(lambda t, x: f @ x + g * (u0 + du * t / dt), (0.0, dt), np.array(x0),
+        sol = integrate.solve_ivp(lambda t, x, u0=u0, du=du: f @ x + g * (u0 + du * t / dt), (0.0, dt), np.array(x0),
                                   method="DOP853", rtol=1e-13, atol=1e-30)
         columns.append(sol.y[:, -1])
     phi, gamma0, gamma1 = np.column_stack(columns[:2]), columns[2], columns[3]

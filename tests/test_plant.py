@@ -295,7 +295,10 @@ def test_modal_propagator_matches_expm(caliper):
     linear block driven by a quadratic valve flow, at the middle and end of a sub-step."""
     modes = caliper_modes(CALIPERS[caliper])
     m = np.array(modes.matrix)
-    key = lambda z: (round(z.real, 3), z.imag)
+
+    def key(z):
+        return (round(z.real, 3), z.imag)
+
     assert np.allclose(sorted(np.linalg.eigvals(m), key=key), sorted(modes.eigenvalues, key=key),
                        rtol=1e-5, atol=1e-3)
     assert sum(modes.betas) == pytest.approx(1.0, abs=1e-12)
@@ -396,7 +399,10 @@ def test_holding_valves_settles_the_caliper_statically():
     for _ in range(100):
         plant.step(HOLD, DT)
     after = plant.state
-    volume = lambda s: s[2] + NOMINAL.piston_area / NOMINAL.chamber_compliance * s[4]
+
+    def volume(s):
+        return s[2] + NOMINAL.piston_area / NOMINAL.chamber_compliance * s[4]
+
     assert volume(after) == pytest.approx(volume(before), rel=1e-10)
     assert after[2] == pytest.approx(before[2], rel=1e-9)
 

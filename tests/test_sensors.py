@@ -175,8 +175,13 @@ def test_hermite_crossing_is_exact_on_a_cubic():
     for _ in range(200):
         a, b, c = rng.uniform(50, 150), rng.uniform(-200, 200), rng.uniform(-1e4, 1e4)
         ta, tb = 0.3, 0.3 + rng.uniform(1e-4, 2e-3)
-        theta = lambda t: a * (t - ta) + b * (t - ta) ** 2 + c * (t - ta) ** 3
-        slope = lambda t: a + 2 * b * (t - ta) + 3 * c * (t - ta) ** 2
+
+        def theta(t, a=a, b=b, c=c, ta=ta):
+            return a * (t - ta) + b * (t - ta) ** 2 + c * (t - ta) ** 3
+
+        def slope(t, a=a, b=b, c=c, ta=ta):
+            return a + 2 * b * (t - ta) + 3 * c * (t - ta) ** 2
+
         if slope(tb) <= 0:
             continue
         t_true = ta + rng.uniform(0.01, 1.0) * (tb - ta)
@@ -191,8 +196,13 @@ def test_the_edges_are_where_the_angle_reaches_each_tooth_and_repeat_every_revol
     teeth = 12
     wheel = ToneWheel(teeth, 0.01, np.random.default_rng(3))
     omega, alpha = 100.0, -40.0
-    theta = lambda t: omega * t + 0.5 * alpha * t * t
-    rate = lambda t: omega + alpha * t
+
+    def theta(t):
+        return omega * t + 0.5 * alpha * t * t
+
+    def rate(t):
+        return omega + alpha * t
+
     edges = []
     dt, h = 1e-3, 2.5e-4
     for k in range(300):
