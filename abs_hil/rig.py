@@ -478,7 +478,7 @@ def _run_processes(ecu_args: list[str], plant_args: list[str], transport: Transp
     started = time.monotonic()
     failure: RunFailed | None = None
     try:
-        ecu = children.start("ECU", ["-m", "ecu", *ecu_args])
+        children.start("ECU", ["-m", "ecu", *ecu_args])   # watched through children.dead()
         plant = children.start("plant", ["-m", "plant_sim", *plant_args])
         while failure is None:
             if stop.wait(0.05):

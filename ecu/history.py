@@ -43,7 +43,7 @@ class PressureHistory:
         """Record this step's measured x2 (Pa); ``dt`` is the step (s)."""
         if dt != self._dt:
             fill = self._buffer[self._head - 1] if self._buffer else pressure
-            self._buffer = [fill] * (int(math.ceil(self._max_delay / dt)) + 4)
+            self._buffer = [fill] * (math.ceil(self._max_delay / dt) + 4)
             self._head = 0
             self._dt = dt
         self._buffer[self._head] = pressure

@@ -107,7 +107,7 @@ class Scenario:
 
     def max_steps(self, dt: float) -> int:
         """Steps of ``dt`` in the whole run: the lead-in and ``duration`` after the onset."""
-        return int(math.floor((self.plant.brake_onset + self.duration) / dt + 1e-9))
+        return math.floor((self.plant.brake_onset + self.duration) / dt + 1e-9)
 
     @property
     def sensor_preset(self) -> str:

@@ -177,7 +177,7 @@ def test_delay_predictor_sees_the_wheel_one_delay_ahead():
         outlet = 0.0 if inlet else 0.3
         reading = plant.step(ValveCommand(inlet, outlet), dt)
     for k, (w_p, v_p, _) in predictions.items():
-        ahead = k + int(round(PAPER_DELAY.at(k * dt) / dt))
+        ahead = k + round(PAPER_DELAY.at(k * dt) / dt)
         if ahead in actual:
             assert w_p == pytest.approx(actual[ahead][0], abs=0.25)
             assert v_p == pytest.approx(actual[ahead][1], abs=0.01)

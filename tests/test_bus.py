@@ -259,7 +259,7 @@ def test_attempt_bound(channel):
     try:
         Failing.armed = errno.ENODEV
         sup.recv(0.0)
-        with pytest.raises(BusFault, match="4 reopen attempts failed .limit: 4 attempts"):
+        with pytest.raises(BusFault, match=r"4 reopen attempts failed \(limit: 4 attempts"):
             for _ in range(100):
                 now[0] += 1.0
                 sup.recv(0.0)
@@ -286,7 +286,7 @@ def test_bad_settings_name_the_key(channel, key, value):
 
 
 def test_opening_a_bus_that_cannot_exist_names_the_settings():
-    with pytest.raises(BusFault, match="cannot open CAN bus .*socketcan.*no-such-if"):
+    with pytest.raises(BusFault, match=r"cannot open CAN bus .*socketcan.*no-such-if"):
         SupervisedBus({"interface": "socketcan", "channel": "no-such-if"})
 
 

@@ -82,7 +82,7 @@ def test_bad_loop_settings_are_refused(bad):
 @pytest.mark.parametrize("dt, expected", [(0.001, [0, 10, 20, 30]), (0.005, [0, 2, 4, 6]), (0.002, [0, 5, 10, 15])])
 def test_cyclic_schedule_follows_the_cycle_time_not_the_step(dt, expected):
     schedule = CyclicSchedule(0.01)
-    due = [k for k in range(int(round(0.04 / dt))) if schedule.due(k * dt)]
+    due = [k for k in range(round(0.04 / dt)) if schedule.due(k * dt)]
     assert due == expected
 
 

@@ -119,7 +119,7 @@ def _wheel_on_a_dyno(params: NdoParams, d1, *, duration: float = 3.0, dt: float 
     history = [0.0]
     delay = params.delay
     t = 0.0
-    for _ in range(int(round(duration / dt))):
+    for _ in range(round(duration / dt)):
         cmd = ctl.step(ControllerInput(x1, x2, speed, slip_target), dt)
         if record is not None:
             record(t, ctl)

@@ -8,7 +8,11 @@ clock, or run in a thread on the real clock.
 
 from __future__ import annotations
 
+import json
 import logging
+import signal
+import subprocess
+import sys
 import threading
 import time
 
@@ -18,6 +22,7 @@ import pytest
 from abs_common.codec import crc8_profile2, default_codec
 from abs_common.frames import AbsMode, ValveCommand
 from abs_common.wire import Dtc, EcuFault, PlantFault, PlantMode
+from abs_hil.rig import open_transport
 from ecu.node import EcuConfig, EcuNode
 from ecu.registry import make_controller
 from plant_sim.node import DEENERGISED, PlantNode, PlantNodeConfig
@@ -431,7 +436,7 @@ def test_error_frames_are_counted_on_the_status_frame_and_in_the_summary(channel
     peer = vbus(channel)
     ecu = EcuNode(SupervisedBus({"interface": "virtual", "channel": channel}), EcuConfig(), clock=clock)
     try:
-        for k in range(3):
+        for _ in range(3):
             peer.send(can.Message(is_error_frame=True, arbitration_id=CAN_ERR_PROT, data=bytes(8)))
         peer.send(can.Message(is_error_frame=True, arbitration_id=CAN_ERR_BUSOFF, data=bytes(8)))
         for k in range(12):
@@ -519,7 +524,7 @@ def test_plant_holds_a_stale_command_then_deenergises(plant_rig):
 
 
 def test_plant_ignores_bad_command_frames_and_counts_them(plant_rig):
-    plant, peer, clock = plant_rig
+    plant, peer, _ = plant_rig
     reading = plant.plant.reading()
 
     def respond():
@@ -533,12 +538,6 @@ def test_plant_ignores_bad_command_frames_and_counts_them(plant_rig):
 
 # ---------------------------------------------------------------- logs survive (processes)
 
-import json
-import signal
-import subprocess
-import sys
-
-from abs_hil.rig import open_transport
 
 _CRASHING_ECU = """
 import sys

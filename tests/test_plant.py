@@ -334,7 +334,7 @@ def test_other_calipers_settle_and_hold_like_the_nominal_one(caliper):
         plant.step(command, DT)
         for _ in range(10):
             fine.step(command, DT / 10)
-    x1, v, x2, x3, x4, _ = plant.state
+    x1, _v, x2, _x3, x4, _ = plant.state
     assert all(math.isfinite(x) for x in plant.state)
     assert x4 == pytest.approx(params.piston_area * x2 / params.caliper_stiffness, rel=1e-6)
     assert x2 == pytest.approx(fine.state[2], abs=50.0)
@@ -390,7 +390,7 @@ def test_holding_valves_settles_the_caliper_statically():
         plant.step(BUILD, DT)
     for _ in range(50):
         plant.step(HOLD, DT)
-    x1, v, x2, x3, x4, _ = plant.state
+    _x1, _v, x2, x3, x4, _ = plant.state
     assert 3e6 < x2 < 7e6
     assert abs(x3) < 1e-9
     assert x4 == pytest.approx(NOMINAL.piston_area * x2 / NOMINAL.caliper_stiffness, rel=1e-8)
@@ -482,7 +482,7 @@ def test_the_vehicle_comes_to_rest_cleanly():
     distance = 0.0
     for _ in range(1000):
         plant.step(HOLD, DT)
-        w, v, x2, x3, x4, s = plant.state
+        w, v, _x2, _x3, _x4, s = plant.state
         assert all(math.isfinite(x) for x in plant.state)
         assert v >= 0.0 and w >= 0.0
         assert s >= distance - 1e-12
@@ -831,7 +831,7 @@ def test_random_valve_sequences_keep_the_plant_physical(surface, speed, pressure
     for d_in, d_out, repeat in commands:
         for _ in range(repeat):
             plant.step(ValveCommand(d_in, d_out), dt)
-            w, v, x2, x3, x4, s = plant.state
+            w, v, x2, _x3, _x4, s = plant.state
             truth = plant.truth()
             assert all(math.isfinite(x) for x in plant.state)
             assert 0.0 <= truth.slip <= 1.0

@@ -117,7 +117,7 @@ def test_paper_scenario_lockstep_over_two_processes_equals_offline():
     with open_transport(prefer="remote") as transport:
         result = run_on_bus("paper", transport=transport, clock="lockstep")
     offline = offline_quantised("paper")
-    for key in METRIC_KEYS + ("stop_distance_m", "stop_time_s"):
+    for key in (*METRIC_KEYS, "stop_distance_m", "stop_time_s"):
         assert result.metrics.as_dict()[key] == offline.metrics.as_dict()[key], key
     assert result.metrics.vehicle_stopped and result.metrics.wheel_lock_s == 0.0
 

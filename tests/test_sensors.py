@@ -89,7 +89,7 @@ def test_the_pressure_adc_clips_to_its_range():
 def test_the_first_order_lag_lags_a_ramp_by_tau_and_answers_a_step_as_one_minus_exp(lag, dt):
     rate = 1e9                                               # Pa/s
     lagged = FirstOrderLag(lag, 0.0)
-    n = int(round(20 * lag / dt)) + 5
+    n = round(20 * lag / dt) + 5
     ys = [lagged.step(rate * (k + 1) * dt, dt) for k in range(n)]
     t_end = n * dt
     assert ys[-1] == pytest.approx(rate * (t_end - lag), rel=1e-9)     # exactly τ behind, at any dt

@@ -41,11 +41,11 @@ def test_the_objective_is_the_estimate_stop_ratio_plus_the_weighted_hint_slip_er
 
 
 def test_a_value_out_of_its_range_or_an_unknown_key_is_refused_by_name():
-    with pytest.raises(ConfigError, match="pressure_loop.bandwidth"):
+    with pytest.raises(ConfigError, match=r"pressure_loop\.bandwidth"):
         controller_params("smc", values={"pressure.bandwidth": -1.0})
-    with pytest.raises(ConfigError, match="smc.nope"):
+    with pytest.raises(ConfigError, match=r"smc\.nope"):
         controller_params("smc", values={"nope": 1.0})
-    with pytest.raises(ConfigError, match="pressure.KEY"):
+    with pytest.raises(ConfigError, match=r"pressure\.KEY"):
         controller_params("smc", values={"model.wheel_radius": 1.0})
 
 
@@ -91,10 +91,10 @@ def test_each_ablation_removes_its_part_and_nothing_else(gains, column):
     from ecu.ndo import ABLATIONS, PRESETS
 
     _, full = _ndo_run("family")
-    controller, ablated = _ndo_run(gains)
+    _, ablated = _ndo_run(gains)
     assert full.trace[column].std() > 0.0                       # the part is at work in the full controller
     assert (ablated.trace[column] == 0.0).all()                 # and gone in the ablation
-    changed = {k for k in ABLATIONS[gains.removeprefix("family-")]}
+    changed = set(ABLATIONS[gains.removeprefix("family-")])
     same = [f for f in PRESETS["family"].__dataclass_fields__ if f not in changed]
     assert all(getattr(PRESETS[gains], f) == getattr(PRESETS["family"], f) for f in same)
 

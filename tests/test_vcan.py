@@ -43,7 +43,7 @@ def test_paper_scenario_in_lockstep_on_vcan_equals_offline():
         assert transport.kind == "socketcan"
         result = run_on_bus("paper", transport=transport, clock="lockstep")
     offline = offline_quantised("paper")
-    for key in METRIC_KEYS + ("stop_distance_m",):
+    for key in (*METRIC_KEYS, "stop_distance_m"):
         assert result.metrics.as_dict()[key] == offline.metrics.as_dict()[key], key
     assert result.metrics.vehicle_stopped and result.metrics.wheel_lock_s == 0.0
 

@@ -25,8 +25,7 @@ from typing import NamedTuple
 
 import pytest
 
-REPO = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(REPO / "tools"))
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tools"))      # tools/ is not on the path
 
 from vcan_guest import EXIT_GUEST, Missing, qemu
 from vcan_guest.elf import is_static_x86_64, modinfo_depends
@@ -34,6 +33,7 @@ from vcan_guest.initramfs import INIT_SCRIPT, build_initramfs, find_busybox
 from vcan_guest.kernel import (CACHE_STAMP, GUEST_MODULES, Kernel, ModuleTree, modname, parse_modules_dep,
                                prepare_kernel, resolve_kernel, select_modules)
 
+REPO = Path(__file__).resolve().parent.parent
 SCRIPT = REPO / "tools" / "vcan-guest"
 
 

@@ -56,7 +56,7 @@ def analyse(ecu: dict[str, Any], meta: dict[str, Any], peer: dict[str, Any], pee
         round_trip_aliased = 0
     report: dict[str, Any] = {
         "ticks": int(meta.get("ticks", len(woke))),
-        "expected_ticks": int(round(rate * settings["seconds"])),
+        "expected_ticks": round(rate * settings["seconds"]),
         "missed_deadlines": int(meta.get("missed_deadlines", 0)),
         "overruns": int(meta.get("overruns", 0)),
         "dropped_steps": int(meta.get("dropped", 0)),

@@ -20,7 +20,7 @@ def print_report(title: str, report: dict[str, Any]) -> None:
           f"{report['fresh_sensor_ratio'] * 100:.1f} %; the peer missed {report['peer_missed_deadlines']}"
           + (f"; {dropped} steps beyond the record's capacity not recorded" if dropped else ""))
     print(f"  {'µs':<32}" + "".join(f"{k:>10}" for k in STATS_KEYS) + f"{'n':>9}")
-    for key in REPORTED + ("sensor_to_actuator_ecu_only_us",):
+    for key in (*REPORTED, "sensor_to_actuator_ecu_only_us"):
         s = report.get(key)
         if not s or not s.get("n"):
             continue

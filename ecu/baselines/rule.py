@@ -26,8 +26,8 @@ class RulePhase:
     HOLD_PLUS = 6      # hold while above +a
     STEP_BUILD = 7     # pulsed build until −a
 
-    NAMES = {1: "build", 2: "hold", 3: "dump", 4: "hold-reaccel", 5: "build-fast", 6: "hold-plus",
-             7: "step-build"}
+    NAMES: ClassVar[dict[int, str]] = {1: "build", 2: "hold", 3: "dump", 4: "hold-reaccel", 5: "build-fast",
+                                       6: "hold-plus", 7: "step-build"}
 
 
 @dataclass(frozen=True, slots=True)

@@ -133,7 +133,7 @@ def select_modules(tree: ModuleTree, wanted: tuple[str, ...] | list[str]) -> tup
             notes[key] = "built-in" if key in tree.builtin else "absent"
             return
         for dep in tree.depends(key):
-            visit(dep, stack + (key,))
+            visit(dep, (*stack, key))
         order.append(key)
 
     for m in wanted:
