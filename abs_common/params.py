@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, fields, replace
+from dataclasses import Field, dataclass, fields, replace
 from types import ModuleType
 from typing import Any, ClassVar, TypeVar
 
@@ -77,6 +77,7 @@ class Params:
     """
 
     __slots__ = ()
+    __dataclass_fields__: ClassVar[dict[str, Field[Any]]]   # for the type checker: each subclass is a dataclass
     _key_prefix: ClassVar[str] = ""
     _nested: ClassVar[frozenset[str]] = frozenset({"model", "delay", "pressure"})
 
@@ -88,12 +89,12 @@ class Params:
                 the key carries the table's prefix and the message the ``source``.
         """
         prefix = f"{self._key_prefix}." if self._key_prefix else ""
-        names = {f.name for f in fields(self)} - self._nested   # type: ignore[arg-type]
+        names = {f.name for f in fields(self)} - self._nested
         for key in values:
             if key not in names:
                 raise ConfigError(f"{prefix}{key}", f"one of {', '.join(sorted(names))}", source=source)
         try:
-            return replace(self, **dict(values))   # type: ignore[type-var]
+            return replace(self, **dict(values))
         except ConfigError as exc:
             if source is None:
                 raise
@@ -255,7 +256,8 @@ class Surface:
 
     def friction(self, slip: float) -> float:
         """μ(λ), the magic formula (``magic_formula``); finite for any finite slip."""
-        return magic_formula(slip, self.B, self.C, self.D, self.E)
+        friction: float = magic_formula(slip, self.B, self.C, self.D, self.E)
+        return friction
 
     def friction_and_slope(self, slip: float) -> tuple[float, float]:
         """(μ(λ), dμ/dλ), analytic (``magic_formula_slope``)."""

@@ -71,7 +71,7 @@ def apply_realtime_from_args(args: argparse.Namespace, name: str) -> dict[str, l
     return {"settings_applied": applied, "settings_refused": refused}
 
 
-def stop_process(proc: subprocess.Popen, timeout: float = 10.0) -> int:
+def stop_process(proc: subprocess.Popen[Any], timeout: float = 10.0) -> int:
     """SIGTERM (a clean stop: logs flushed, safe command sent), then SIGKILL after
     ``timeout`` s; returns the exit code."""
     if proc.poll() is None:

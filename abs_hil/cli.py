@@ -182,6 +182,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         if failure is not None:
             print(f"abs-hil run: {failure.reason}", file=sys.stderr)
             return failure.exit_code
+        metrics = result.metrics
+        assert metrics is not None              # a run that did not fail has its trace's metrics
         rows = {k: summary[k] for k in ("slip_mae", "slip_mae_settled", "max_slip", "stop_time_s",
                                          "stop_distance_m", "wheel_lock_s", "vehicle_stopped", "steps",
                                          "wall_time_s", "realtime_factor", "e2e_errors", "secoc_failures",
@@ -189,7 +191,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
                                          "lost_frames", "unlogged_frames", "bus_load_percent")}
         rate = f"% of {transport.bitrate / 1e3:g} kbit/s" + (
             f" / {summary['data_bitrate'] / 1e6:g} Mbit/s" if "data_bitrate" in summary else "")
-        print_table(f"abs-hil run: {result.metrics.steps} steps, profile {args.profile}, sensors "
+        print_table(f"abs-hil run: {metrics.steps} steps, profile {args.profile}, sensors "
                     f"{scenario.sensor_preset}", rows,
                     units={**METRIC_UNITS, "bus_load_percent": rate})
         print("  frames            " + ", ".join(f"{k} {v}" for k, v in summary["frames"].items()))
@@ -201,7 +203,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
             from .logplot import plot_log
 
             plot_log(log_path, args.plot, title=f"{args.scenario} on {transport.kind} ({args.clock}), "
-                                                f"slip MAE {result.metrics.slip_mae:.4f}",
+                                                f"slip MAE {metrics.slip_mae:.4f}",
                      dt=args.dt if args.clock == "lockstep" else None,
                      surface_changes=scenario.surface_change_times,
                      wheel_teeth=scenario.plant.sensors.wheel_teeth, start=scenario.plant.start_time)

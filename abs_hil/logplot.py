@@ -10,7 +10,7 @@ while λ < 0.5)."""
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import can
 import numpy as np
@@ -43,7 +43,9 @@ def decode_log(path: str | Path) -> dict[str, dict[str, np.ndarray]]:
         for msg in reader:
             try:
                 message = db.get_message_by_frame_id(msg.arbitration_id)
-                values = message.decode(msg.data, decode_choices=False, scaling=True)
+                # numbers (decode_choices=False), by name (no container messages in the DBC)
+                values = cast("dict[str, float]",
+                              message.decode(bytes(msg.data), decode_choices=False, scaling=True))
             except (KeyError, ValueError, Exception):  # unknown IDs, bad lengths
                 unknown += 1
                 continue

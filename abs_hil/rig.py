@@ -395,7 +395,8 @@ def run_on_bus(scenario: str, *, transport: Transport, clock: str = "lockstep", 
         except Exception as exc:   # a log cut short by a dead transport: say so, keep the rest
             log.warning("the log %s cannot be read back: %s", log_path, exc)
     lost, unlogged = frame_accounting(ecu_summary, plant_summary, logged)
-    span = (counter.last - counter.first) if counter.first is not None and counter.last != counter.first else 0.0
+    first, last = counter.first, counter.last
+    span = (last - first) if first is not None and last is not None and last != first else 0.0
     # The run's simulated span: from its first step (−onset after a lead-in) to its end.
     sim_span = float(trace["final"][0]) - (float(trace["time"][0]) if trace.get("time") is not None and
                                             len(trace["time"]) else 0.0) if "final" in trace else 0.0

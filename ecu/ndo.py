@@ -292,7 +292,7 @@ class NdoController:
 
 
 def _load_expm() -> Callable[[Any], Any]:
-    from scipy.linalg import expm  # type: ignore[import-untyped]
+    from scipy.linalg import expm
 
     return expm  # type: ignore[no-any-return]
 

@@ -80,7 +80,7 @@ def _build_baseline(name: str) -> Callable[[Params], Controller]:
     def build(params: Params) -> Controller:
         from .baselines import TYPES
 
-        return TYPES[name](params)  # type: ignore[no-any-return]
+        return TYPES[name](params)
 
     return build
 
@@ -133,7 +133,7 @@ def controller_params(name: str, gains: str = DEFAULT_GAINS, *, delay: DelaySche
     """
     split_spec(f"{name}:{gains}")
     params = FACTORIES[name][0]()[gains]
-    params = replace(params, delay=delay)  # type: ignore[type-var]
+    params = replace(params, delay=delay)
     if values:
         plain: dict[str, Any] = {}
         nested: dict[str, dict[str, Any]] = {}
@@ -148,7 +148,7 @@ def controller_params(name: str, gains: str = DEFAULT_GAINS, *, delay: DelaySche
             if head != "pressure" or not hasattr(params, head):
                 raise ConfigError(f"{name}.{head}", "keys of this controller's own fields, or pressure.KEY "
                                   "for its inner pressure loop")
-            params = replace(params, **{head: getattr(params, head).with_values(inner)})  # type: ignore[type-var]
+            params = replace(params, **{head: getattr(params, head).with_values(inner)})
     return params
 
 

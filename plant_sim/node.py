@@ -195,7 +195,7 @@ class PlantNode:
             self.health.accept(msg, now)
             return None
         status, decoded = self.health.accept(msg, now)
-        if status is not FrameStatus.FRESH:
+        if status is not FrameStatus.FRESH or decoded is None:     # FRESH always carries its Decoded
             if status in (FrameStatus.BAD_CRC, FrameStatus.OUT_OF_ORDER, FrameStatus.OUT_OF_RANGE):
                 self.fault_flags |= _COMMAND_E2E
             return None
@@ -224,7 +224,8 @@ class PlantNode:
 
     def save_trace(self, path: str | Path) -> None:
         truth = self.plant.truth()
-        np.savez(path, **self.trace(), final=np.array([truth.time, truth.distance, truth.vehicle_speed]),
+        np.savez(path, allow_pickle=False, **self.trace(),        # numbers and one string: nothing to pickle
+                 final=np.array([truth.time, truth.distance, truth.vehicle_speed]),
                  dt=np.array(self.config.dt), stop_speed=np.array(self.scenario.stop_speed),
                  surface_changes=np.array(self.scenario.surface_change_times),
                  sensors=np.array(self.plant.config.sensors.preset))

@@ -13,8 +13,9 @@ from pathlib import Path
 from typing import Any
 
 from abs_common.errors import ConfigError
+from ecu.registry import INFORMATION
 
-from .cells import INFORMATION, Cell
+from .cells import Cell
 
 DEFAULT_GAINS = "tuned"
 """The preset of a controller named without one (``family`` once the protocol has run)."""
@@ -131,10 +132,11 @@ def _sigterm_interrupts() -> Iterator[None]:
 
 
 def run_command(args: argparse.Namespace) -> int:
+    from abs_common.frames import SENSOR_PRESETS
     from abs_common.process import PLOT_SUFFIXES, check_output_path
     from ecu.registry import uses_surface_knowledge
     from ecu.slip_estimator import SLIP_TARGET_MODES
-    from plant_sim.family import SENSOR_PRESETS, draw_scenarios, load_family, scenario_file_name
+    from plant_sim.family import draw_scenarios, load_family, scenario_file_name
     from plant_sim.scenario import write_scenario
 
     from . import rows as rowfile

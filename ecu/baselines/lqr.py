@@ -160,7 +160,7 @@ def lqr_gain(a: float, b: float, params: LqrParams) -> tuple[float, float, float
 def care_gain_scipy(a: float, b: float, params: LqrParams) -> tuple[float, float, float]:
     """``lqr_gain`` by ``scipy.linalg.solve_continuous_are`` (the reference the tests compare with)."""
     import numpy as np
-    from scipy.linalg import solve_continuous_are  # type: ignore[import-untyped]
+    from scipy.linalg import solve_continuous_are
 
     tp = params.pressure_lag
     amat = np.array([[a, b, 0.0], [0.0, -1.0 / tp, 0.0], [1.0, 0.0, 0.0]])
