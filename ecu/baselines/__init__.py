@@ -88,10 +88,16 @@ PRESETS: dict[str, Mapping[str, Params]] = {
 """Each baseline's gain presets: ``tuned`` (docs/baselines.md) and ``family``
 (docs/tuning-protocol.md), each a frozen Params value in the controller's module."""
 
-CONTROLLERS: dict[str, Callable[[DelaySchedule], Controller]] = {
-    name: (lambda delay, name=name: TYPES[name](replace(PRESETS[name]["tuned"], delay=delay)))  # type: ignore[misc]
-    for name in TYPES
-}
+
+def _tuned(name: str) -> Callable[[DelaySchedule], Controller]:
+    """The baseline ``name`` with its ``tuned`` preset, built for a delay schedule."""
+    def build(delay: DelaySchedule) -> Controller:
+        return TYPES[name](replace(PRESETS[name]["tuned"], delay=delay))
+
+    return build
+
+
+CONTROLLERS: dict[str, Callable[[DelaySchedule], Controller]] = {name: _tuned(name) for name in TYPES}
 """Each baseline with its ``tuned`` preset, told the delay T(t)."""
 
 __all__ = [
