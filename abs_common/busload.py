@@ -42,8 +42,9 @@ from __future__ import annotations
 import argparse
 import math
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, NamedTuple, Sequence
+from typing import Any, NamedTuple
 
 from .codec import FrameKind, frame_kind, load_database
 from .codec.schema import FD_LENGTHS, sensor_preset
@@ -144,7 +145,7 @@ class BusLoad:
         for the data phase of FD frames with bit rate switch; default ``bitrate``)."""
         return sum(m.percent(bitrate, data_bitrate) for m in self.messages)
 
-    def at_step(self, dt: float, design_step: float = 1e-3) -> "BusLoad":
+    def at_step(self, dt: float, design_step: float = 1e-3) -> BusLoad:
         """The load when the rig steps at ``dt``: the step frames (GenMsgCycleTime equal to
         the design step, "every plant step") go out once per ``dt``; the others keep their
         cycle, but none goes out more often than once a step."""
@@ -174,8 +175,8 @@ def check_step_fits(dt: float, bitrate: float, data_bitrate: float | None = None
         per_second = sum(m.percent(bitrate, data_bitrate) * m.period for m in step)   # % at a 1 s step
         fastest = per_second / max(100.0 - cyclic, 1e-9)
         raise ConfigError(option, f"a step the bus can carry: at {dt:g} s the rig's frames need {percent:.0f} % "
-                          f"of {bitrate / 1e3:g} kbit/s (the DBC's bus-load computation); {math.ceil(fastest * 1e6) / 1e6:g} s or "
-                          "longer fits", dt)
+                          f"of {bitrate / 1e3:g} kbit/s (the DBC's bus-load computation); "
+                          f"{math.ceil(fastest * 1e6) / 1e6:g} s or longer fits", dt)
     return percent
 
 

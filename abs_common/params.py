@@ -30,9 +30,10 @@ p0         supply_pressure             Pa
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields, replace
+from collections.abc import Mapping
+from dataclasses import Field, dataclass, fields, replace
 from types import ModuleType
-from typing import Any, ClassVar, Mapping, TypeVar
+from typing import Any, ClassVar, TypeVar
 
 from .errors import ConfigError
 from .wire import SurfaceCode
@@ -76,6 +77,7 @@ class Params:
     """
 
     __slots__ = ()
+    __dataclass_fields__: ClassVar[dict[str, Field[Any]]]   # for the type checker: each subclass is a dataclass
     _key_prefix: ClassVar[str] = ""
     _nested: ClassVar[frozenset[str]] = frozenset({"model", "delay", "pressure"})
 
@@ -87,12 +89,12 @@ class Params:
                 the key carries the table's prefix and the message the ``source``.
         """
         prefix = f"{self._key_prefix}." if self._key_prefix else ""
-        names = {f.name for f in fields(self)} - self._nested   # type: ignore[arg-type]
+        names = {f.name for f in fields(self)} - self._nested
         for key in values:
             if key not in names:
                 raise ConfigError(f"{prefix}{key}", f"one of {', '.join(sorted(names))}", source=source)
         try:
-            return replace(self, **dict(values))   # type: ignore[type-var]
+            return replace(self, **dict(values))
         except ConfigError as exc:
             if source is None:
                 raise
@@ -157,14 +159,16 @@ class ModelParams:
     @property
     def inlet_gain(self) -> float:
         """C_d1·A_1/C_f·sqrt(2/ρ): g2(x2) = inlet_gain·sqrt(p0 − x2), Pa/s per sqrt(Pa)."""
-        return self.inlet_discharge_coeff * self.inlet_orifice_area / self.chamber_compliance * math.sqrt(2.0 / self.fluid_density)
+        return (self.inlet_discharge_coeff * self.inlet_orifice_area / self.chamber_compliance
+                * math.sqrt(2.0 / self.fluid_density))
 
     @property
     def outlet_gain(self) -> float:
         """C_d2·A_2/C_f·sqrt(2/ρ): g3(x2) = outlet_gain·sqrt(x2), Pa/s per sqrt(Pa)."""
-        return self.outlet_discharge_coeff * self.outlet_orifice_area / self.chamber_compliance * math.sqrt(2.0 / self.fluid_density)
+        return (self.outlet_discharge_coeff * self.outlet_orifice_area / self.chamber_compliance
+                * math.sqrt(2.0 / self.fluid_density))
 
-    def with_overrides(self, overrides: Mapping[str, Any], *, source: str | None = None) -> "ModelParams":
+    def with_overrides(self, overrides: Mapping[str, Any], *, source: str | None = None) -> ModelParams:
         """Return a copy with overrides given by paper symbol (``J``, ``k_p``, ``C_f``…)
         or by field name.
 
@@ -252,7 +256,8 @@ class Surface:
 
     def friction(self, slip: float) -> float:
         """μ(λ), the magic formula (``magic_formula``); finite for any finite slip."""
-        return magic_formula(slip, self.B, self.C, self.D, self.E)
+        friction: float = magic_formula(slip, self.B, self.C, self.D, self.E)
+        return friction
 
     def friction_and_slope(self, slip: float) -> tuple[float, float]:
         """(μ(λ), dμ/dλ), analytic (``magic_formula_slope``)."""

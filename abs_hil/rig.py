@@ -35,9 +35,10 @@ import tempfile
 import threading
 import time
 import uuid
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterator, Sequence
+from typing import Any
 
 import can
 import numpy as np
@@ -66,7 +67,7 @@ class Transport:
     args: list[str]
     in_process: bool = False
     bitrate: float = 500_000.0
-    server: "subprocess.Popen[str] | None" = None
+    server: subprocess.Popen[str] | None = None
 
 
 def _args_from_config(config: dict[str, Any]) -> list[str]:
@@ -146,7 +147,7 @@ def check_explicit_bus(config: dict[str, Any]) -> None:
 
 
 @contextlib.contextmanager
-def _remote_server() -> Iterator[tuple[str | None, "subprocess.Popen[str]"]]:
+def _remote_server() -> Iterator[tuple[str | None, subprocess.Popen[str]]]:
     with tempfile.TemporaryFile(mode="w+") as errors:
         proc = subprocess.Popen([sys.executable, "-m", "abs_hil.remote_server", "--port", "0"],
                                 stdout=subprocess.PIPE, stderr=errors, text=True, process_group=0,
@@ -394,7 +395,8 @@ def run_on_bus(scenario: str, *, transport: Transport, clock: str = "lockstep", 
         except Exception as exc:   # a log cut short by a dead transport: say so, keep the rest
             log.warning("the log %s cannot be read back: %s", log_path, exc)
     lost, unlogged = frame_accounting(ecu_summary, plant_summary, logged)
-    span = (counter.last - counter.first) if counter.first is not None and counter.last != counter.first else 0.0
+    first, last = counter.first, counter.last
+    span = (last - first) if first is not None and last is not None and last != first else 0.0
     # The run's simulated span: from its first step (−onset after a lead-in) to its end.
     sim_span = float(trace["final"][0]) - (float(trace["time"][0]) if trace.get("time") is not None and
                                             len(trace["time"]) else 0.0) if "final" in trace else 0.0
@@ -423,17 +425,17 @@ class ChildProcesses:
     PID in their environment (``abs_common.process.die_with_parent``), watched, and
     stopped — SIGTERM, then SIGKILL after a bounded wait — on every exit path."""
 
-    def __init__(self, leader: "subprocess.Popen[str] | None" = None, *, env: dict[str, str] | None = None) -> None:
+    def __init__(self, leader: subprocess.Popen[str] | None = None, *, env: dict[str, str] | None = None) -> None:
         self.env = env or {}                   # added to the children's environment (the key file's path)
         self.children: list[tuple[str, subprocess.Popen[Any]]] = []
         self.watched: list[tuple[str, subprocess.Popen[Any]]] = []
         self.group = leader.pid if leader is not None else 0
 
-    def watch(self, name: str, proc: "subprocess.Popen[Any]") -> None:
+    def watch(self, name: str, proc: subprocess.Popen[Any]) -> None:
         """Watch a process another owner stops (the transport server: ``open_transport``)."""
         self.watched.append((name, proc))
 
-    def start(self, name: str, args: Sequence[str]) -> "subprocess.Popen[bytes]":
+    def start(self, name: str, args: Sequence[str]) -> subprocess.Popen[bytes]:
         proc = subprocess.Popen([sys.executable, *args], process_group=self.group,
                                 env={**os.environ, **self.env, PARENT_ENV: str(os.getpid())})
         if not self.group:
@@ -441,7 +443,7 @@ class ChildProcesses:
         self.children.append((name, proc))
         return proc
 
-    def dead(self) -> tuple[str, "subprocess.Popen[Any]", int] | None:
+    def dead(self) -> tuple[str, subprocess.Popen[Any], int] | None:
         """The first child (or watched process) that has exited, with its code."""
         for name, proc in (*self.children, *self.watched):
             code = proc.poll()
@@ -477,7 +479,7 @@ def _run_processes(ecu_args: list[str], plant_args: list[str], transport: Transp
     started = time.monotonic()
     failure: RunFailed | None = None
     try:
-        ecu = children.start("ECU", ["-m", "ecu", *ecu_args])
+        children.start("ECU", ["-m", "ecu", *ecu_args])   # watched through children.dead()
         plant = children.start("plant", ["-m", "plant_sim", *plant_args])
         while failure is None:
             if stop.wait(0.05):

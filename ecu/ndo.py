@@ -73,8 +73,9 @@ Discretisation and guards (docs/design-decisions.md, docs/controller-tuning.md):
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from operator import mul as _mul
-from typing import Any, Callable
+from typing import Any
 
 from abs_common.errors import ConfigError
 from abs_common.frames import AbsMode, ValveCommand
@@ -281,7 +282,7 @@ class NdoController:
         self._r2 -= dt * vs2 * (f2 + realised + gamma2 * d2_hat - alpha_bar_rate)
         gain = eta_dt * z1
         keep = 1.0 - eta_dt * leak
-        self._theta = [keep * w + gain * r for w, r in zip(theta, regressor)]
+        self._theta = [keep * w + gain * r for w, r in zip(theta, regressor)]  # noqa: B905  (one weight a centre; strict= stops mypyc's native zip)
         s = s_decay * s + s_gain * (x2_delayed - x2)
         self._s = s if -_S_LIMIT < s < _S_LIMIT else math.copysign(_S_LIMIT, s)
 
@@ -291,7 +292,7 @@ class NdoController:
 
 
 def _load_expm() -> Callable[[Any], Any]:
-    from scipy.linalg import expm  # type: ignore[import-untyped]
+    from scipy.linalg import expm
 
     return expm  # type: ignore[no-any-return]
 

@@ -119,7 +119,7 @@ def _wheel_on_a_dyno(params: NdoParams, d1, *, duration: float = 3.0, dt: float 
     history = [0.0]
     delay = params.delay
     t = 0.0
-    for _ in range(int(round(duration / dt))):
+    for _ in range(round(duration / dt)):
         cmd = ctl.step(ControllerInput(x1, x2, speed, slip_target), dt)
         if record is not None:
             record(t, ctl)
@@ -175,7 +175,7 @@ def test_ndo1_and_network_together_converge_to_the_disturbance():
     ctl = _wheel_on_a_dyno(TUNED_GAINS, d1)
     d = ctl.diagnostics()
     psi = 1.0 - NOMINAL.wheel_radius * (d.z1 + d.wheel_speed_target + ctl.compensator) / 20.0
-    approx = sum(w * r for w, r in zip(ctl.theta, ctl.regressor(psi)))
+    approx = sum(w * r for w, r in zip(ctl.theta, ctl.regressor(psi), strict=True))
     assert any(abs(w) > 1e-3 for w in ctl.theta)          # the network did learn something
     assert TUNED_GAINS.gamma1 * d.d1_estimate + approx == pytest.approx(d1, rel=0.01)
 
@@ -217,7 +217,7 @@ def test_caliper_first_order_hold_is_exact(dt):
     columns = []
     for x0, u0, du in (((1.0, 0.0), 0.0, 0.0), ((0.0, 1.0), 0.0, 0.0), ((0.0, 0.0), 1.0, 0.0),
                        ((0.0, 0.0), 0.0, 1.0)):
-        sol = integrate.solve_ivp(lambda t, x: f @ x + g * (u0 + du * t / dt), (0.0, dt), np.array(x0),
+        sol = integrate.solve_ivp(lambda t, x, u0=u0, du=du: f @ x + g * (u0 + du * t / dt), (0.0, dt), np.array(x0),
                                   method="DOP853", rtol=1e-13, atol=1e-30)
         columns.append(sol.y[:, -1])
     phi, gamma0, gamma1 = np.column_stack(columns[:2]), columns[2], columns[3]

@@ -211,7 +211,7 @@ PRESSURE_TOL = 1e3       # Pa
 WHEEL_TOL = 1e-3         # rad/s
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def accuracy_reference(name: str) -> tuple[PlantConfig, tuple, Reference]:
     """(config, commands, Radau reference) of one accuracy case, computed once per session."""
     cfg, steps, pattern = ACCURACY_CASES[name]
@@ -225,7 +225,8 @@ def accuracy_case(request):
 
 
 def _errors(states: np.ndarray, ref: Reference) -> tuple[float, float]:
-    return float(np.max(np.abs(states[:, 2] - ref.states[:, 2]))), float(np.max(np.abs(states[:, 0] - ref.states[:, 0])))
+    return (float(np.max(np.abs(states[:, 2] - ref.states[:, 2]))),
+            float(np.max(np.abs(states[:, 0] - ref.states[:, 0]))))
 
 
 # --------------------------------------------------------------------------- accuracy
@@ -245,7 +246,8 @@ def test_matches_radau_reference(accuracy_case):
     assert pressure_error <= PRESSURE_TOL, (name, pressure_error)
     assert wheel_error <= WHEEL_TOL, (name, wheel_error)
     assert np.max(np.abs(states[:, 1] - ref.states[:, 1])) <= 1e-4          # v, m/s
-    assert np.max(np.abs(states[:, 4] - ref.states[:, 4])) <= PRESSURE_TOL * NOMINAL.piston_area / NOMINAL.caliper_stiffness
+    piston_tol = PRESSURE_TOL * NOMINAL.piston_area / NOMINAL.caliper_stiffness      # x4, m: PRESSURE_TOL as travel
+    assert np.max(np.abs(states[:, 4] - ref.states[:, 4])) <= piston_tol
     assert np.max(np.abs(states[:, 5] - ref.states[:, 5])) <= 1e-4          # distance, m
     # The modal caliper states and the wheel-cylinder pressure agree too.
     t_end = ref.times[-1]
@@ -293,7 +295,10 @@ def test_modal_propagator_matches_expm(caliper):
     linear block driven by a quadratic valve flow, at the middle and end of a sub-step."""
     modes = caliper_modes(CALIPERS[caliper])
     m = np.array(modes.matrix)
-    key = lambda z: (round(z.real, 3), z.imag)
+
+    def key(z):
+        return (round(z.real, 3), z.imag)
+
     assert np.allclose(sorted(np.linalg.eigvals(m), key=key), sorted(modes.eigenvalues, key=key),
                        rtol=1e-5, atol=1e-3)
     assert sum(modes.betas) == pytest.approx(1.0, abs=1e-12)
@@ -309,7 +314,7 @@ def test_modal_propagator_matches_expm(caliper):
             exact = scipy_linalg.expm(aug) @ np.r_[y0, q0, a1, 2 * a2]
             u = modes.to_modes(*y0)
             out = []
-            for s, b, uj in zip(modes.eigenvalues, modes.betas, u):
+            for s, b, uj in zip(modes.eigenvalues, modes.betas, u, strict=True):
                 e, w0, wm, we = collocation_weights(s, b, span, h)
                 out.append(e * uj + w0 * q0 + wm * qm + we * qe)
             ours = np.array(modes.from_modes(out[0].real, out[1], out[2]))
@@ -329,7 +334,7 @@ def test_other_calipers_settle_and_hold_like_the_nominal_one(caliper):
         plant.step(command, DT)
         for _ in range(10):
             fine.step(command, DT / 10)
-    x1, v, x2, x3, x4, _ = plant.state
+    x1, _v, x2, _x3, x4, _ = plant.state
     assert all(math.isfinite(x) for x in plant.state)
     assert x4 == pytest.approx(params.piston_area * x2 / params.caliper_stiffness, rel=1e-6)
     assert x2 == pytest.approx(fine.state[2], abs=50.0)
@@ -385,7 +390,7 @@ def test_holding_valves_settles_the_caliper_statically():
         plant.step(BUILD, DT)
     for _ in range(50):
         plant.step(HOLD, DT)
-    x1, v, x2, x3, x4, _ = plant.state
+    _x1, _v, x2, x3, x4, _ = plant.state
     assert 3e6 < x2 < 7e6
     assert abs(x3) < 1e-9
     assert x4 == pytest.approx(NOMINAL.piston_area * x2 / NOMINAL.caliper_stiffness, rel=1e-8)
@@ -394,7 +399,10 @@ def test_holding_valves_settles_the_caliper_statically():
     for _ in range(100):
         plant.step(HOLD, DT)
     after = plant.state
-    volume = lambda s: s[2] + NOMINAL.piston_area / NOMINAL.chamber_compliance * s[4]
+
+    def volume(s):
+        return s[2] + NOMINAL.piston_area / NOMINAL.chamber_compliance * s[4]
+
     assert volume(after) == pytest.approx(volume(before), rel=1e-10)
     assert after[2] == pytest.approx(before[2], rel=1e-9)
 
@@ -474,7 +482,7 @@ def test_the_vehicle_comes_to_rest_cleanly():
     distance = 0.0
     for _ in range(1000):
         plant.step(HOLD, DT)
-        w, v, x2, x3, x4, s = plant.state
+        w, v, _x2, _x3, _x4, s = plant.state
         assert all(math.isfinite(x) for x in plant.state)
         assert v >= 0.0 and w >= 0.0
         assert s >= distance - 1e-12
@@ -561,7 +569,7 @@ def test_the_history_reads_ahead_without_changing_a_bit(delay, monkeypatch):
     def run() -> list:
         plant = Plant(cfg)
         out = []
-        for command, dt in zip(commands, dts):
+        for command, dt in zip(commands, dts, strict=True):
             plant.step(command, float(dt))
             out.append(plant.state)
         return out
@@ -693,7 +701,7 @@ def test_before_the_onset_the_valves_move_nothing_and_after_it_the_brake_is_the_
         lead.step(command, DT)
         fresh.step(command, DT)
         assert lead.braking
-        for a, b in zip(lead.state[:5], fresh.state[:5]):
+        for a, b in zip(lead.state[:5], fresh.state[:5], strict=True):
             assert a == pytest.approx(b, rel=1e-9, abs=1e-9)
     assert lead.state[2] > 1e5
 
@@ -823,7 +831,7 @@ def test_random_valve_sequences_keep_the_plant_physical(surface, speed, pressure
     for d_in, d_out, repeat in commands:
         for _ in range(repeat):
             plant.step(ValveCommand(d_in, d_out), dt)
-            w, v, x2, x3, x4, s = plant.state
+            w, v, x2, _x3, _x4, s = plant.state
             truth = plant.truth()
             assert all(math.isfinite(x) for x in plant.state)
             assert 0.0 <= truth.slip <= 1.0

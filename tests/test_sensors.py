@@ -89,7 +89,7 @@ def test_the_pressure_adc_clips_to_its_range():
 def test_the_first_order_lag_lags_a_ramp_by_tau_and_answers_a_step_as_one_minus_exp(lag, dt):
     rate = 1e9                                               # Pa/s
     lagged = FirstOrderLag(lag, 0.0)
-    n = int(round(20 * lag / dt)) + 5
+    n = round(20 * lag / dt) + 5
     ys = [lagged.step(rate * (k + 1) * dt, dt) for k in range(n)]
     t_end = n * dt
     assert ys[-1] == pytest.approx(rate * (t_end - lag), rel=1e-9)     # exactly τ behind, at any dt
@@ -175,8 +175,13 @@ def test_hermite_crossing_is_exact_on_a_cubic():
     for _ in range(200):
         a, b, c = rng.uniform(50, 150), rng.uniform(-200, 200), rng.uniform(-1e4, 1e4)
         ta, tb = 0.3, 0.3 + rng.uniform(1e-4, 2e-3)
-        theta = lambda t: a * (t - ta) + b * (t - ta) ** 2 + c * (t - ta) ** 3
-        slope = lambda t: a + 2 * b * (t - ta) + 3 * c * (t - ta) ** 2
+
+        def theta(t, a=a, b=b, c=c, ta=ta):
+            return a * (t - ta) + b * (t - ta) ** 2 + c * (t - ta) ** 3
+
+        def slope(t, a=a, b=b, c=c, ta=ta):
+            return a + 2 * b * (t - ta) + 3 * c * (t - ta) ** 2
+
         if slope(tb) <= 0:
             continue
         t_true = ta + rng.uniform(0.01, 1.0) * (tb - ta)
@@ -191,8 +196,13 @@ def test_the_edges_are_where_the_angle_reaches_each_tooth_and_repeat_every_revol
     teeth = 12
     wheel = ToneWheel(teeth, 0.01, np.random.default_rng(3))
     omega, alpha = 100.0, -40.0
-    theta = lambda t: omega * t + 0.5 * alpha * t * t
-    rate = lambda t: omega + alpha * t
+
+    def theta(t):
+        return omega * t + 0.5 * alpha * t * t
+
+    def rate(t):
+        return omega + alpha * t
+
     edges = []
     dt, h = 1e-3, 2.5e-4
     for k in range(300):
@@ -327,7 +337,8 @@ def test_a_bad_sensor_value_names_its_key_and_range(key, value, expected):
 
 
 def test_the_ideal_preset_takes_no_sensor_keys_and_unknown_keys_are_named():
-    with pytest.raises(ConfigError, match=r"sensors\.accel_bias: expected no sensor parameters with preset = \"ideal\""):
+    with pytest.raises(ConfigError,
+                       match=r"sensors\.accel_bias: expected no sensor parameters with preset = \"ideal\""):
         SensorsConfig.from_table({"preset": "ideal", "accel_bias": 0.2})
     with pytest.raises(ConfigError, match=r"sensors\.teeth: expected one of .*unknown key"):
         SensorsConfig.from_table({"preset": "production", "teeth": 48})

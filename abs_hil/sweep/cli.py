@@ -13,8 +13,9 @@ from pathlib import Path
 from typing import Any
 
 from abs_common.errors import ConfigError
+from ecu.registry import INFORMATION
 
-from .cells import INFORMATION, Cell
+from .cells import Cell
 
 DEFAULT_GAINS = "tuned"
 """The preset of a controller named without one (``family`` once the protocol has run)."""
@@ -131,10 +132,11 @@ def _sigterm_interrupts() -> Iterator[None]:
 
 
 def run_command(args: argparse.Namespace) -> int:
+    from abs_common.frames import SENSOR_PRESETS
     from abs_common.process import PLOT_SUFFIXES, check_output_path
     from ecu.registry import uses_surface_knowledge
     from ecu.slip_estimator import SLIP_TARGET_MODES
-    from plant_sim.family import SENSOR_PRESETS, draw_scenarios, load_family, scenario_file_name
+    from plant_sim.family import draw_scenarios, load_family, scenario_file_name
     from plant_sim.scenario import write_scenario
 
     from . import rows as rowfile
@@ -240,8 +242,8 @@ def run_command(args: argparse.Namespace) -> int:
 
 
 def _finish(spec: Any, out: Path, count: int, specs: list[tuple[str, str]], modes: list[str], sensors: list[str],
-            infos: list[str], wanted: list[Cell], earlier: list[dict[str, Any]], computed: list[dict[str, Any]], *, completed: bool,
-            workers: int, wall: float, startup: float, time_limit: float, scheduler: str | None,
+            infos: list[str], wanted: list[Cell], earlier: list[dict[str, Any]], computed: list[dict[str, Any]], *,
+            completed: bool, workers: int, wall: float, startup: float, time_limit: float, scheduler: str | None,
             identity: dict[str, str], json_path: str | None) -> dict[str, Any]:
     """Write the rows table (every row in the journal) and the summary JSON (the cells asked for)."""
     from abs_common.process import write_json

@@ -4,7 +4,7 @@ re-solved per speed bin (the CARE solved from the Hamiltonian's stable subspace,
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from typing import Any, Callable, ClassVar
+from typing import ClassVar
 
 from abs_common.params import NOMINAL, PAPER_DELAY, DelaySchedule, ModelParams, Params, require_range
 
@@ -61,7 +61,8 @@ TUNED = LqrParams()
 """``tuned``: the original tuning (docs/baselines.md: coordinate descent on the paper scenario
 and its two mismatch variants)."""
 
-FAMILY = replace(TUNED, slip_weight=100.0, integral_weight=382400.0, pressure_lag=0.03, pressure=replace(TUNED.pressure, bandwidth=334.0))
+FAMILY = replace(TUNED, slip_weight=100.0, integral_weight=382400.0, pressure_lag=0.03,
+                 pressure=replace(TUNED.pressure, bandwidth=334.0))
 """``family``: the tuning protocol on the tuning family (docs/tuning-protocol.md): ``abs-hil tune
 lqr --budget 600 --scenarios 20`` from ``tuned``: 15 candidates, J 1.1196 (tuned) →
 1.0832 (best, candidate 13), values to 4 significant digits."""
@@ -159,7 +160,7 @@ def lqr_gain(a: float, b: float, params: LqrParams) -> tuple[float, float, float
 def care_gain_scipy(a: float, b: float, params: LqrParams) -> tuple[float, float, float]:
     """``lqr_gain`` by ``scipy.linalg.solve_continuous_are`` (the reference the tests compare with)."""
     import numpy as np
-    from scipy.linalg import solve_continuous_are  # type: ignore[import-untyped]
+    from scipy.linalg import solve_continuous_are
 
     tp = params.pressure_lag
     amat = np.array([[a, b, 0.0], [0.0, -1.0 / tp, 0.0], [1.0, 0.0, 0.0]])

@@ -26,8 +26,8 @@ class RulePhase:
     HOLD_PLUS = 6      # hold while above +a
     STEP_BUILD = 7     # pulsed build until −a
 
-    NAMES = {1: "build", 2: "hold", 3: "dump", 4: "hold-reaccel", 5: "build-fast", 6: "hold-plus",
-             7: "step-build"}
+    NAMES: ClassVar[dict[int, str]] = {1: "build", 2: "hold", 3: "dump", 4: "hold-reaccel", 5: "build-fast",
+                                       6: "hold-plus", 7: "step-build"}
 
 
 @dataclass(frozen=True, slots=True)
@@ -97,7 +97,8 @@ TUNED = RuleBasedParams()
 """``tuned``: the original tuning (docs/baselines.md: coordinate descent on the paper scenario
 and its two mismatch variants)."""
 
-FAMILY = replace(TUNED, decel_threshold=-59.6, accel_threshold=43.3, slip_threshold=0.155, dump_fraction=0.453, rebuild_fraction=0.84)
+FAMILY = replace(TUNED, decel_threshold=-59.6, accel_threshold=43.3, slip_threshold=0.155, dump_fraction=0.453,
+                 rebuild_fraction=0.84)
 """``family``: the tuning protocol on the tuning family (docs/tuning-protocol.md): ``abs-hil tune
 rule --budget 600 --scenarios 20`` from ``tuned``: 15 candidates, J 1.3900 (tuned) →
 1.3443 (best, candidate 7), values to 4 significant digits."""
