@@ -264,12 +264,15 @@ class FdRigContract:
         assert secured.trace["slip"].tolist() == classic.trace["slip"].tolist()
         summary = secured.as_dict()
         assert summary["secoc_failures"] == 0 and summary["e2e_errors"] == 0 and summary["profile"] == "fd-secoc"
-        # The same frames, but for the lockstep plant's re-sends (an emulated guest is slow to answer):
-        # each re-send repeats a sensor frame and the hint, and the ECU answers it.
+        # The same frames, but for the lockstep plant's re-sends (a loaded machine or an emulated
+        # guest is slow to answer): each re-send repeats a sensor frame and the hint, and the ECU
+        # answers a re-send unless the original's answer came first, so its commands lie between
+        # one per step and one per frame received, plus the base-braking command it ends with.
         for run in (secured, classic):
             resends = run.plant.get("resends", 0)
-            run.frames_net = {k: v - (resends if k in ("PlantSensors", "SlipTarget", "ValveCommand") else 0)
-                              for k, v in run.frames.items()}
+            run.frames_net = {k: v - (resends if k in ("PlantSensors", "SlipTarget") else 0)
+                              for k, v in run.frames.items() if k != "ValveCommand"}
+            assert run.frames_net["PlantSensors"] <= run.frames["ValveCommand"] <= run.frames["PlantSensors"] + 1
         assert secured.frames_net == classic.frames_net
         assert summary["bus_load_percent"] <= 50.0 < classic.bus_load_percent
         kept = log_key_path(log)
