@@ -20,7 +20,7 @@ D̂1, D̂2                  disturbance estimates of NDO 1 (rad/s²) and NDO 2 (
 u_t                     total pressure-rate input, Pa/s, allocated to the valves
 ======================  ===================================================
 
-Equations (signs restored; ../shared/reference/model-and-controller.md):
+Equations (Kwon & Yoo 2026, Section 3, with the printed paper's lost signs restored):
 
     s'   = (−n1·s + g1·(x2(t−T) − x2))/n2                      (eq. 8 with s = tanh ζ)
     z1   = x1 − ω_opt − n2·s

@@ -1,7 +1,7 @@
 """The plant: a quarter car on a Pacejka tyre braked by an electro-hydraulic brake.
 
-Kwon & Yoo 2026, eqs. 1–6, with the minus signs restored
-(``shared/reference/model-and-controller.md``, section "Plant").
+Kwon & Yoo 2026 (*Machines* 14(1) 123), eqs. 1–6, with the minus signs the printed
+paper's text lost restored (docs/design-decisions.md: how they were checked).
 
 State and symbols
 =================
