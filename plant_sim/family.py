@@ -57,6 +57,7 @@ from abs_common.frames import SENSOR_PRESETS
 from abs_common.params import NOMINAL, SYMBOL_TO_FIELD, Surface, require_range
 from abs_common.wire import SurfaceCode
 
+from .config import MAX_GRADE_PERCENT
 from .scenario import Scenario, scenario_from_dict, write_scenario
 
 GENERATOR_VERSION = 1
@@ -77,7 +78,7 @@ MAX_DURATION = 600.0
 
 _SHAPE_TRIES = 10_000
 _TOP_KEYS = {"name", "seed", "dt", "stop_speed", "duration_factor", "initial", "surfaces", "disturbances",
-             "delay", "mismatch", "sensors", "grade"}
+             "delay", "mismatch", "sensors", "road"}
 
 
 @dataclass(frozen=True, slots=True)
@@ -146,6 +147,7 @@ class FamilySpec:
     mismatch: tuple[tuple[str, float], ...]
     sensors: str
     digest: str
+    grade_percent: Range | None = None
     source: str | None = field(default=None, compare=False)
 
 
@@ -262,9 +264,6 @@ def _parse(data: Mapping[str, Any], source: str | None) -> FamilySpec:
     for key in data:
         if key not in _TOP_KEYS:
             raise ConfigError(key, f"one of {', '.join(sorted(_TOP_KEYS))} (unknown key)")
-    if "grade" in data:
-        raise ConfigError("grade", "no [grade] table: the plant has no road grade yet (the family key comes "
-                          "with it)")
     name = data.get("name")
     if not isinstance(name, str) or not name or not all(c.isalnum() or c in "-_" for c in name):
         raise ConfigError("name", "a non-empty name of letters, digits, - and _ (required)", name)
@@ -304,6 +303,10 @@ def _parse(data: Mapping[str, Any], source: str | None) -> FamilySpec:
     mismatch = tuple((symbol, require_range(f"mismatch.{symbol}", value, 0.0, 0.5))
                      for symbol, value in mismatch_table.items())
 
+    road = _table(data, "road", {"grade_percent"})
+    grade = (_range(road, "grade_percent", "road", -MAX_GRADE_PERCENT, MAX_GRADE_PERCENT)
+             if "grade_percent" in road else None)
+
     sensors_table = data.get("sensors", {})
     if isinstance(sensors_table, Mapping) and "seed" in sensors_table:
         raise ConfigError("sensors.seed", "no seed: each scenario's sensor seed comes from the family's seed and "
@@ -317,7 +320,8 @@ def _parse(data: Mapping[str, Any], source: str | None) -> FamilySpec:
                       peak_slip=peak_slip, shape=shape, curvature=curvature, segment=segment,
                       sliding_friction_min=sliding, d1=d1, d2=d2, delay_mean=delay_mean,
                       delay_amplitude_fraction=delay_amplitude, delay_frequency=delay_frequency,
-                      mismatch=mismatch, sensors=sensors, digest=spec_hash(data), source=source)
+                      mismatch=mismatch, sensors=sensors, grade_percent=grade, digest=spec_hash(data),
+                      source=source)
     _check_shapes_feasible(spec)
     return spec
 
@@ -465,6 +469,9 @@ def scenario_dict(spec: FamilySpec, index: int) -> dict[str, Any]:
     }
     if plant:
         data["plant"] = plant
+    if spec.grade_percent is not None:
+        grade_rng = np.random.default_rng([spec.seed, index, 2])
+        data["road"] = {"grade_percent": _round(spec.grade_percent.draw(grade_rng), 2, spec.grade_percent)}
     return apply_sensors_preset(data, spec.sensors)
 
 

@@ -193,7 +193,8 @@ def test_the_spec_hash_follows_the_values_not_the_layout():
     ({"surfaces": {"shape": [1.1, 1.3], "curvature": [1.0, 1.0]}}, "surfaces.shape", "none does"),
     ({"disturbances": {"d2": {"peak_fraction": [0.0, 0.2]}}}, "disturbances.d2.peak_fraction[1]", "[0, 0.15]"),
     ({"disturbances": {"d1": {"peak_fraction": [0.0, 0.11]}}}, "disturbances.d1.peak_fraction[1]", "[0, 0.1]"),
-    ({"grade": {"angle": [0.0, 0.05]}}, "grade", "no road grade yet"),
+    ({"road": {"grade_percent": [0.0, 31.0]}}, "road.grade_percent[1]", "[-30, 30]"),
+    ({"road": {"slope": [0.0, 1.0]}}, "road.slope", "unknown key"),
     ({"sensors": {"preset": "ideal", "seed": 3}}, "sensors.seed", "the family's seed and"),
     ({"sensors": {"preset": "lidar"}}, "sensors.preset", "one of ideal, production"),
     ({"mismatch": {"k_x": 0.1}}, "mismatch.k_x", "unknown key"),
@@ -232,4 +233,20 @@ def test_a_production_family_gives_each_scenario_noise_of_its_own_and_a_sweep_th
     switched = with_family_sensors(draw_scenario(ideal, 1), "production")
     assert switched.plant.sensors == drawn[1].plant.sensors
     assert draw_scenario(ideal, 1).sensor_preset == "ideal"
+
+
+def test_a_grade_range_draws_a_grade_per_scenario_and_moves_no_other_draw():
+    from dataclasses import replace
+
+    from plant_sim.family import Range, draw_scenario, load_family
+
+    level = load_family("evaluation")
+    graded = replace(level, grade_percent=Range(-3.0, 3.0))
+    grades = []
+    for i in range(4):
+        a, b = draw_scenario(level, i), draw_scenario(graded, i)
+        assert a.plant.grade_percent == 0.0 and -3.0 <= b.plant.grade_percent <= 3.0
+        grades.append(b.plant.grade_percent)
+        assert replace(b, plant=replace(b.plant, grade_percent=0.0)) == a
+    assert len(set(grades)) == 4
 
