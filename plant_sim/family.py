@@ -45,7 +45,6 @@ import math
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -58,7 +57,7 @@ from abs_common.params import NOMINAL, SYMBOL_TO_FIELD, Surface, require_range
 from abs_common.wire import SurfaceCode
 
 from .config import MAX_GRADE_PERCENT
-from .scenario import Scenario, scenario_from_dict, write_scenario
+from .scenario import Scenario, resolve_shipped, scenario_from_dict, shipped_files, write_scenario
 
 GENERATOR_VERSION = 1
 """Part of every spec's hash: bump it when a change to the drawing makes other scenarios
@@ -155,8 +154,7 @@ class FamilySpec:
 
 def shipped_families() -> dict[str, Path]:
     """The family specs shipped in ``scenarios/families``, by name (``tuning``, ``evaluation``)."""
-    folder = resources.files("scenarios").joinpath("families")
-    return {Path(str(p)).stem: Path(str(p)) for p in folder.iterdir() if str(p).endswith(".toml")}
+    return shipped_files("families")
 
 
 def resolve_family(name_or_path: str | Path) -> Path:
@@ -165,14 +163,10 @@ def resolve_family(name_or_path: str | Path) -> Path:
     Raises:
         ConfigError: neither.
     """
-    path = Path(name_or_path)
-    if path.is_file():
-        return path
     shipped = shipped_families()
-    if str(name_or_path) in shipped:
-        return shipped[str(name_or_path)]
-    raise ConfigError("family", f"{', '.join(sorted(shipped))} or an existing family spec file (TOML)",
-                      str(name_or_path))
+    return resolve_shipped(name_or_path, shipped, "family",
+                           f"{', '.join(sorted(shipped))} or an existing family spec file (TOML)",
+                           exists=Path.is_file)
 
 
 def load_family(name_or_path: str | Path) -> FamilySpec:

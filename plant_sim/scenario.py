@@ -61,7 +61,7 @@ from __future__ import annotations
 
 import math
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, fields
 from importlib import resources
 from pathlib import Path
@@ -134,22 +134,37 @@ class Scenario:
         return replace(self, plant=plant)
 
 
+def shipped_files(*folder: str) -> dict[str, Path]:
+    """The TOML files shipped in the package ``scenarios`` (or its sub-folder ``folder``), by stem."""
+    root = resources.files("scenarios").joinpath(*folder)
+    return {Path(str(p)).stem: Path(str(p)) for p in root.iterdir() if str(p).endswith(".toml")}
+
+
+def resolve_shipped(path_or_name: str | Path, shipped: Mapping[str, Path], key: str, expected: str, *,
+                    exists: Callable[[Path], bool] = Path.exists) -> Path:
+    """``path_or_name`` if ``exists`` says so, else the shipped file of that name.
+
+    Raises:
+        ConfigError: neither; the message names ``key`` and says ``expected``.
+    """
+    path = Path(path_or_name)
+    if exists(path):
+        return path
+    if str(path_or_name) in shipped:
+        return shipped[str(path_or_name)]
+    raise ConfigError(key, expected, str(path_or_name))
+
+
 def builtin_scenarios() -> dict[str, Path]:
     """The scenarios shipped with the package, by name (``paper`` …)."""
-    folder = resources.files("scenarios")
-    return {Path(str(p)).stem: Path(str(p)) for p in folder.iterdir() if str(p).endswith(".toml")}
+    return shipped_files()
 
 
 def resolve(path_or_name: str | Path) -> Path:
     """A path to a scenario file, or the name of a shipped one."""
-    path = Path(path_or_name)
-    if path.exists():
-        return path
     shipped = builtin_scenarios()
-    if str(path_or_name) in shipped:
-        return shipped[str(path_or_name)]
-    raise ConfigError("scenario", f"an existing TOML file or one of {', '.join(sorted(shipped))}",
-                      str(path_or_name))
+    return resolve_shipped(path_or_name, shipped, "scenario",
+                           f"an existing TOML file or one of {', '.join(sorted(shipped))}")
 
 
 def load_scenario(path_or_name: str | Path) -> Scenario:
