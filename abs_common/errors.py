@@ -22,6 +22,12 @@ class ConfigError(AbsHilError, ValueError):
         got_text = "" if got is None else f", but got {got!r}"
         super().__init__(f"{where}{key}: expected {expected}{got_text}")
 
+    def in_file(self, source: str | None) -> ConfigError:
+        """This error naming ``source`` as its file, unless it names one already or there is none."""
+        if self.source is not None or source is None:
+            return self
+        return type(self)(self.key, self.expected, self.got, source=source)
+
 
 class CodecError(AbsHilError, ValueError):
     """A frame cannot be encoded or decoded (unknown ID, bad length, out of range)."""

@@ -204,9 +204,7 @@ def family_from_dict(data: Mapping[str, Any], *, source: str | None = None) -> F
     try:
         return _parse(data, source)
     except ConfigError as exc:
-        if exc.source is None and source is not None:
-            raise ConfigError(exc.key, exc.expected, exc.got, source=source) from None
-        raise
+        raise exc.in_file(source) from None
 
 
 def _table(data: Mapping[str, Any], key: str, allowed: set[str]) -> Mapping[str, Any]:
