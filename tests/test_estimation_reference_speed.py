@@ -254,3 +254,52 @@ def test_a_repeated_frame_changes_nothing_and_a_lost_one_advances_the_time_base(
     assert gappy.braking and whole.braking
     assert out_gappy.vehicle_speed == pytest.approx(out_whole.vehicle_speed, rel=2e-3)
     assert out_gappy.wheel_speed == pytest.approx(out_whole.wheel_speed, rel=2e-3)
+
+
+def _braking_on_ice(est: ReferenceSpeedEstimator, speed: float, seconds: float) -> float:
+    """``seconds`` of a car slowing at 0.96 m/s² on a level road, its accelerometer biased by
+    0.05 m/s²; returns the true speed at the end (never below 0)."""
+    for _ in range(int(round(seconds / DT))):
+        est.predict(-0.96 + 0.05, DT)
+        speed = max(speed - 0.96 * DT, 0.0)
+    return speed
+
+
+def test_a_slipping_wheel_taken_for_an_anchor_cannot_pull_the_speed_and_grade_down():
+    # evaluation-00198 (μ_peak 0.10 from 35.3 m/s, production sensors): 5.8 s after the
+    # lead-in's start, v̂ within 0.01 m/s of the truth, an oscillating wheel at 16 % slip
+    # passed the rolling test at its turning point; the anchor took v̂ 4.7 m/s down and the
+    # grade 0.64 m/s² up, three more did the same, and v̂ fell at 2.3 m/s² against the
+    # accelerometer's 0.9 through 0 to −45 m/s (the ECU went passive at 20 m/s, the wheel locked).
+    est = ReferenceSpeedEstimator()
+    est.initialise(35.27, 0.05, 0.03 ** 2, -0.0009, 0.0009 + 0.03 ** 2)
+    truth = _braking_on_ice(est, 35.27, 5.8)
+    offset = est.offset
+    assert est.speed == pytest.approx(truth, abs=0.05)
+    for _ in range(4):                         # the wheel at 16 % slip, four times
+        est.anchor(0.84 * truth, ReleaseParams().anchor_variance(0.84 * truth))
+        truth = _braking_on_ice(est, truth, 0.5)
+    assert abs(est.speed - truth) < 1.5        # without the bounded influence: 5.4 m/s
+    assert abs(est.offset - offset) < 0.2      # m/s², 2 % of grade; without: 0.72
+    # The wheel locks (no anchors): v̂ falls as the accelerometer says, and stops at 0.
+    before = est.speed
+    _braking_on_ice(est, truth, 5.0)
+    assert before - est.speed < 5.0 * (0.96 + 0.2)
+    _braking_on_ice(est, truth, 40.0)
+    assert est.speed == 0.0
+
+
+def test_an_anchor_above_the_speed_counts_as_the_filter_weighs_it():
+    # A braked wheel is never faster than the car: v̂ that drifted low is caught at once.
+    est = ReferenceSpeedEstimator()
+    est.initialise(20.0, 0.0, 0.05 ** 2, 0.0, 0.01 ** 2)
+    est.anchor(22.0, 0.01 ** 2)
+    assert est.speed == pytest.approx(21.92, abs=0.01)      # K = 0.05²/(0.05² + 0.01²)
+
+
+def test_the_speed_never_goes_below_zero():
+    est = ReferenceSpeedEstimator()
+    est.initialise(1.0, 0.0, 0.01, 0.0, 0.01)
+    for _ in range(2000):
+        assert est.predict(-3.0, DT) >= 0.0
+    assert est.speed == 0.0

@@ -70,6 +70,7 @@ class ReferenceSpeedParams(Params):
     friction_sigma: float = 0.2
     friction_relative: float = 0.15
     friction_interval: float = 0.1
+    anchor_gate: float = 4.0
 
     def __post_init__(self) -> None:
         require_range("reference_speed.accel_noise", self.accel_noise, 0.0, 10.0)
@@ -83,6 +84,7 @@ class ReferenceSpeedParams(Params):
             require_range("reference_speed.friction_sigma", self.friction_sigma, 0.0, math.inf, low_open=True)
         require_range("reference_speed.friction_relative", self.friction_relative, 0.0, 10.0)
         require_range("reference_speed.friction_interval", self.friction_interval, 0.0, 100.0, low_open=True)
+        require_range("reference_speed.anchor_gate", self.anchor_gate, 0.0, 1000.0, low_open=True)
 
 
 class ReferenceSpeedEstimator:
@@ -137,8 +139,9 @@ class ReferenceSpeedEstimator:
     # -- outputs -------------------------------------------------------------------------
     @property
     def speed(self) -> float:
-        """v̂ = v + τ_a·(a_m − b − s), m/s."""
-        return self.v + self._lag * self.accel
+        """v̂ = v + τ_a·(a_m − b − s), m/s, never below 0."""
+        v = self.v + self._lag * self.accel
+        return v if v > 0.0 else 0.0
 
     @property
     def offset(self) -> float:
@@ -172,7 +175,9 @@ class ReferenceSpeedEstimator:
             self._qs = p.grade_walk * p.grade_walk * dt
         a = accel - self.b - self.s
         self.accel = a
-        self.v += dt * a
+        v = self.v + dt * a
+        # A braked car does not reverse: v̂ stops at 0 (the covariance goes on as before).
+        self.v = v if v > 0.0 else 0.0
         # P ← F·P·Fᵀ + Q with F = [[1, −dt, −dt], [0, 1, 0], [0, 0, 1]].
         pvb, pvs, pbb, pbs, pss = self.pvb, self.pvs, self.pbb, self.pbs, self.pss
         cb = pbb + pbs          # Cov(b + s, b)
@@ -182,7 +187,8 @@ class ReferenceSpeedEstimator:
         self.pvs = pvs - dt * cs
         self.pbb = pbb + self._qb
         self.pss = pss + self._qs
-        return self.v + self._lag * a
+        v = self.v + self._lag * a
+        return v if v > 0.0 else 0.0
 
     def _update(self, hv: float, hb: float, hs: float, innovation: float, variance: float) -> None:
         """x ← x + K·innovation for the row H = [hv, hb, hs] and measurement variance."""
@@ -227,9 +233,20 @@ class ReferenceSpeedEstimator:
 
     def anchor(self, speed: float, variance: float) -> float:
         """A freely rolling wheel says v̂ = ``speed`` (m/s) with ``variance`` (m²/s²); returns
-        the innovation (m/s)."""
+        the innovation (m/s).
+
+        An anchor below v̂ by more than ``anchor_gate`` σ of the innovation is taken with its
+        variance raised until it sits at the gate (a bounded-influence update): a braked
+        wheel is never faster than the car, but one that still slips is slower, and a slip
+        the rolling test missed (an oscillating wheel at its turning point) must not pull v̂
+        and, through their covariance, the grade down by whole m/s. Above v̂ it counts in full."""
         lag = self._lag
         innovation = speed - self.speed
+        sigma = self.sigma
+        gate = self.params.anchor_gate * math.sqrt(sigma * sigma + variance)
+        if innovation < -gate:
+            scale = innovation / self.params.anchor_gate
+            variance = scale * scale - sigma * sigma
         self._update(1.0, -lag, -lag, innovation, variance)
         self.anchors += 1
         return innovation
