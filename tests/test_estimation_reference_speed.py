@@ -277,7 +277,8 @@ def test_a_slipping_wheel_taken_for_an_anchor_cannot_pull_the_speed_and_grade_do
     offset = est.offset
     assert est.speed == pytest.approx(truth, abs=0.05)
     for _ in range(4):                         # the wheel at 16 % slip, four times
-        est.anchor(0.84 * truth, ReleaseParams().anchor_variance(0.84 * truth))
+        est.anchor(0.84 * truth, ReleaseParams().anchor_variance(0.84 * truth), trusted=False)
+        assert est.discounted
         truth = _braking_on_ice(est, truth, 0.5)
     assert abs(est.speed - truth) < 1.5        # without the bounded influence: 5.4 m/s
     assert abs(est.offset - offset) < 0.2      # m/s², 2 % of grade; without: 0.72

@@ -245,7 +245,11 @@ class ProductionPipeline:
                                        self._inlet_gain * math.sqrt(head if head > 0.0 else 0.0))
             self.releasing = self.override is not None
             if rel.anchor_ready:
-                flt.anchor(rel.anchor_speed, rel.anchor_variance)
+                # A release's anchor (the override goes on with its restore) is trusted; a
+                # controller's dump far below v̂ is weighed at the gate and asks for a release.
+                flt.anchor(rel.anchor_speed, rel.anchor_variance, self.override is not None)
+                if flt.discounted:
+                    rel.request()
                 speed = flt.speed
                 sigma = flt.sigma
                 road = flt.accel

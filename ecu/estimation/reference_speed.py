@@ -103,6 +103,7 @@ class ReferenceSpeedEstimator:
         "accel",
         "anchors",
         "b",
+        "discounted",
         "params",
         "pbb",
         "pbs",
@@ -132,6 +133,7 @@ class ReferenceSpeedEstimator:
         self.pvb = self.pvs = self.pbs = 0.0
         self.accel = 0.0          # the last calibrated acceleration a_m − b − s, m/s²
         self.anchors = 0
+        self.discounted = False   # the last anchor was weighed at the gate (``anchor``)
         self._f_sum = 0.0         # the friction measure's interval: Σ(F[a_m] + μ̂·g), Σμ̂·g, time
         self._f_mu = 0.0
         self._f_time = 0.0
@@ -231,22 +233,29 @@ class ReferenceSpeedEstimator:
         self.v = speed - lag * self.accel
         self.anchors += 1
 
-    def anchor(self, speed: float, variance: float) -> float:
+    def anchor(self, speed: float, variance: float, trusted: bool = True) -> float:
         """A freely rolling wheel says v̂ = ``speed`` (m/s) with ``variance`` (m²/s²); returns
         the innovation (m/s).
 
-        An anchor below v̂ by more than ``anchor_gate`` σ of the innovation is taken with its
-        variance raised until it sits at the gate (a bounded-influence update): a braked
-        wheel is never faster than the car, but one that still slips is slower, and a slip
-        the rolling test missed (an oscillating wheel at its turning point) must not pull v̂
-        and, through their covariance, the grade down by whole m/s. Above v̂ it counts in full."""
+        ``trusted``: the wheel was let go for it (a release's dump: the outlet open, the wheel
+        spun up to the road). Otherwise (a controller's own dump) an anchor below v̂ by more
+        than ``anchor_gate`` σ of the innovation is weighed as if it sat at the gate (a
+        bounded-influence update) and ``discounted`` is set: a braked wheel is never faster
+        than the car, but one that still slips is slower, and an oscillating wheel at its
+        turning point passes the rolling test (evaluation-00198: 16 % slip on ice, 23 σ,
+        which pulled v̂ 4.7 m/s and the grade 0.64 m/s² down). The pipeline then asks for a
+        release, whose anchor tells a slipping wheel from a v̂ that drifted.
+        """
         lag = self._lag
         innovation = speed - self.speed
-        sigma = self.sigma
-        gate = self.params.anchor_gate * math.sqrt(sigma * sigma + variance)
-        if innovation < -gate:
-            scale = innovation / self.params.anchor_gate
-            variance = scale * scale - sigma * sigma
+        self.discounted = False
+        if not trusted:
+            sigma = self.sigma
+            gate = self.params.anchor_gate * math.sqrt(sigma * sigma + variance)
+            if innovation < -gate:
+                scale = innovation / self.params.anchor_gate
+                variance = scale * scale - sigma * sigma
+                self.discounted = True
         self._update(1.0, -lag, -lag, innovation, variance)
         self.anchors += 1
         return innovation

@@ -168,6 +168,7 @@ class SpinUpRelease:
         "_last_end",
         "_low_since",
         "_pressure_before",
+        "_requested",
         "_restore_started",
         "_started",
         "_wheel",
@@ -204,6 +205,7 @@ class SpinUpRelease:
         self._head = 0
         self._armed = False
         self._low_since = math.inf
+        self._requested = False
         self._dt = -1.0
         self.disturbance = 0.0             # m/s², RMS; the lead-in's (the pipeline sets it)
 
@@ -280,16 +282,28 @@ class SpinUpRelease:
                 return self._restore(braking_time, dt, pressure, inlet_rate)
         if phase is ReleasePhase.IDLE:
             if not (self.count < p.max_releases and speed > p.min_speed and braking_time >= p.settle
-                    and braking_time - self._last_end >= p.min_interval and sigma > p.budget * speed):
+                    and braking_time - self._last_end >= p.min_interval
+                    and (sigma > p.budget * speed or self._requested)):
                 return None
             self.phase = ReleasePhase.DUMP
             self.count += 1
             self._started = braking_time
             self._pressure_before = pressure
+            if self._requested:
+                # Asked for after a doubtful anchor: this dump anchors again, once the wheel has
+                # been free for ``low_time`` within it.
+                self._requested = False
+                self._armed = True
+                self._low_since = math.inf
         elif braking_time - self._started >= p.timeout:
             return self._restore(braking_time, dt, pressure, inlet_rate)
         self.time_released += dt
         return RELEASE_COMMAND
+
+    def request(self) -> None:
+        """Release at the next step the rules allow, whatever σ says (an anchor far below v̂
+        that may have been a wheel that still slips: the release's own anchor tells)."""
+        self._requested = True
 
     def _restore(self, braking_time: float, dt: float, pressure: float, inlet_rate: float) -> ValveCommand:
         self.phase = ReleasePhase.RESTORE
