@@ -304,3 +304,23 @@ def test_the_speed_never_goes_below_zero():
     for _ in range(2000):
         assert est.predict(-3.0, DT) >= 0.0
     assert est.speed == 0.0
+
+
+def test_a_requested_release_dumps_within_the_budget_and_anchors_again():
+    # A controller's dump anchored once (the episode is spent) on a free wheel at the road's
+    # speed; the pipeline found the anchor doubtful and asks for a release: it dumps although
+    # σ is within the budget, and anchors again on the same low-pressure episode.
+    rel = SpinUpRelease()
+    n = 40
+    wheel = np.full(n, 20.0 / 0.3)
+    low = np.zeros(n)
+    drive_release(rel, np.full(5, 20.0 / 0.3), np.full(5, 4e6), sigma=0.01)     # armed
+    first = drive_release(rel, wheel, low, sigma=0.01, start=1.1)
+    assert all(c is None for c in first) and rel.anchored == 1 and rel.count == 0
+    assert all(c is None for c in drive_release(rel, wheel, low, sigma=0.01, start=1.2))  # spent
+    rel.request()
+    commands = drive_release(rel, wheel, low, sigma=0.01, start=1.3)
+    assert commands[0] == RELEASE_COMMAND and rel.count == 1
+    assert rel.anchored == 2 and rel.spontaneous == 1
+    dump = [c == RELEASE_COMMAND for c in commands]
+    assert dump.index(False) == 11      # low_time (10 ms) inside the dump, then the restore
