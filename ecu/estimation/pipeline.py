@@ -18,7 +18,8 @@
     At the brake: the fit's speed anchors the filter, its offset is a measurement of
     b + s, tooth learning stops. Then every step: ω from the edges, x2 = raw − zero, v̂
     from the filter (accelerometer, μ̂·g), and the spin-up releases (``releases``) when
-    v̂'s uncertainty exceeds its budget; an anchor at each.
+    v̂'s uncertainty exceeds its budget, or when a controller's dump anchored far below v̂
+    (``ReferenceSpeedEstimator.anchor``: doubted); an anchor at each.
 
 ``measure(reading, dt)`` returns a ``SensorReading`` of the estimated quantities (ω̂, x̂2, v̂),
 so the core hands every controller and the slip-target estimator the same values.

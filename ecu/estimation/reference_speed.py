@@ -13,7 +13,9 @@ Measurements (scalar updates, H the row that maps x to the measured value):
     brake onset, a spin-up release during the stop). The accelerometer lags its input by
     its nominal filter time constant τ_a (a constant the ECU is built with), so the
     integrated speed lags too; the output v̂ = v + τ_a·(a_m − b − s) takes that back and
-    the anchor compares with it: H = [1, −τ_a, −τ_a].
+    the anchor compares with it: H = [1, −τ_a, −τ_a]. One not taken in a release
+    (``trusted`` False) and more than ``anchor_gate`` σ below v̂ is weighed at the gate
+    (a wheel that still slips is slower than the car, never faster). v̂ stops at 0.
 ``offset(c, variance)``: the lead-in's accelerometer offset c = b + s: H = [0, 1, 1].
 ``friction(μ̂·g)``: the second measure of the deceleration the issue names. The tyre
     force is what the accelerometer sees besides its bias (a_m − b = −μ·g·cos θ), and

@@ -38,6 +38,9 @@ own (a controller's dump, the rule-based ABS's every cycle, or a controller that
 a wheel it believed slipping), the wheel rolling with the road there is an anchor too, at no
 cost; once per such episode (re-armed when p_w exceeds ``rearm_pressure``): an unbraked wheel
 may drift off the road later (on an uphill grade it keeps its speed while the car slows).
+Such an anchor is less sure than a release's (an oscillating wheel that still slips can pass
+the test at a turning point): the filter weighs one far below v̂ at its gate and the
+pipeline answers it with a release (``request``: whatever σ says; its dump anchors again).
 No release below ``min_speed``, in the first ``settle`` seconds of braking, within
 ``min_interval`` of the last one, or after ``max_releases``. Every release's braking time
 counts in the stop's metrics like any other (docs/estimation.md has the trade-off measured).
