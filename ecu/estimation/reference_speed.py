@@ -13,7 +13,9 @@ Measurements (scalar updates, H the row that maps x to the measured value):
     brake onset, a spin-up release during the stop). The accelerometer lags its input by
     its nominal filter time constant τ_a (a constant the ECU is built with), so the
     integrated speed lags too; the output v̂ = v + τ_a·(a_m − b − s) takes that back and
-    the anchor compares with it: H = [1, −τ_a, −τ_a].
+    the anchor compares with it: H = [1, −τ_a, −τ_a]. One not taken in a release
+    (``trusted`` False) and more than ``anchor_gate`` σ below v̂ is weighed at the gate
+    (a wheel that still slips is slower than the car, never faster). v̂ stops at 0.
 ``offset(c, variance)``: the lead-in's accelerometer offset c = b + s: H = [0, 1, 1].
 ``friction(μ̂·g)``: the second measure of the deceleration the issue names. The tyre
     force is what the accelerometer sees besides its bias (a_m − b = −μ·g·cos θ), and
@@ -70,6 +72,7 @@ class ReferenceSpeedParams(Params):
     friction_sigma: float = 0.2
     friction_relative: float = 0.15
     friction_interval: float = 0.1
+    anchor_gate: float = 4.0
 
     def __post_init__(self) -> None:
         require_range("reference_speed.accel_noise", self.accel_noise, 0.0, 10.0)
@@ -83,6 +86,7 @@ class ReferenceSpeedParams(Params):
             require_range("reference_speed.friction_sigma", self.friction_sigma, 0.0, math.inf, low_open=True)
         require_range("reference_speed.friction_relative", self.friction_relative, 0.0, 10.0)
         require_range("reference_speed.friction_interval", self.friction_interval, 0.0, 100.0, low_open=True)
+        require_range("reference_speed.anchor_gate", self.anchor_gate, 0.0, 1000.0, low_open=True)
 
 
 class ReferenceSpeedEstimator:
@@ -101,6 +105,7 @@ class ReferenceSpeedEstimator:
         "accel",
         "anchors",
         "b",
+        "discounted",
         "params",
         "pbb",
         "pbs",
@@ -130,6 +135,7 @@ class ReferenceSpeedEstimator:
         self.pvb = self.pvs = self.pbs = 0.0
         self.accel = 0.0          # the last calibrated acceleration a_m − b − s, m/s²
         self.anchors = 0
+        self.discounted = False   # the last anchor was weighed at the gate (``anchor``)
         self._f_sum = 0.0         # the friction measure's interval: Σ(F[a_m] + μ̂·g), Σμ̂·g, time
         self._f_mu = 0.0
         self._f_time = 0.0
@@ -137,8 +143,9 @@ class ReferenceSpeedEstimator:
     # -- outputs -------------------------------------------------------------------------
     @property
     def speed(self) -> float:
-        """v̂ = v + τ_a·(a_m − b − s), m/s."""
-        return self.v + self._lag * self.accel
+        """v̂ = v + τ_a·(a_m − b − s), m/s, never below 0."""
+        v = self.v + self._lag * self.accel
+        return v if v > 0.0 else 0.0
 
     @property
     def offset(self) -> float:
@@ -172,7 +179,9 @@ class ReferenceSpeedEstimator:
             self._qs = p.grade_walk * p.grade_walk * dt
         a = accel - self.b - self.s
         self.accel = a
-        self.v += dt * a
+        v = self.v + dt * a
+        # A braked car does not reverse: v̂ stops at 0 (the covariance goes on as before).
+        self.v = v if v > 0.0 else 0.0
         # P ← F·P·Fᵀ + Q with F = [[1, −dt, −dt], [0, 1, 0], [0, 0, 1]].
         pvb, pvs, pbb, pbs, pss = self.pvb, self.pvs, self.pbb, self.pbs, self.pss
         cb = pbb + pbs          # Cov(b + s, b)
@@ -182,7 +191,8 @@ class ReferenceSpeedEstimator:
         self.pvs = pvs - dt * cs
         self.pbb = pbb + self._qb
         self.pss = pss + self._qs
-        return self.v + self._lag * a
+        v = self.v + self._lag * a
+        return v if v > 0.0 else 0.0
 
     def _update(self, hv: float, hb: float, hs: float, innovation: float, variance: float) -> None:
         """x ← x + K·innovation for the row H = [hv, hb, hs] and measurement variance."""
@@ -225,11 +235,29 @@ class ReferenceSpeedEstimator:
         self.v = speed - lag * self.accel
         self.anchors += 1
 
-    def anchor(self, speed: float, variance: float) -> float:
+    def anchor(self, speed: float, variance: float, trusted: bool = True) -> float:
         """A freely rolling wheel says v̂ = ``speed`` (m/s) with ``variance`` (m²/s²); returns
-        the innovation (m/s)."""
+        the innovation (m/s).
+
+        ``trusted``: the wheel was let go for it (a release's dump: the outlet open, the wheel
+        spun up to the road). Otherwise (a controller's own dump) an anchor below v̂ by more
+        than ``anchor_gate`` σ of the innovation is weighed as if it sat at the gate (a
+        bounded-influence update) and ``discounted`` is set: a braked wheel is never faster
+        than the car, but one that still slips is slower, and an oscillating wheel at its
+        turning point passes the rolling test (evaluation-00198: 16 % slip on ice, 23 σ,
+        which pulled v̂ 4.7 m/s and the grade 0.64 m/s² down). The pipeline then asks for a
+        release, whose anchor tells a slipping wheel from a v̂ that drifted.
+        """
         lag = self._lag
         innovation = speed - self.speed
+        self.discounted = False
+        if not trusted:
+            sigma = self.sigma
+            gate = self.params.anchor_gate * math.sqrt(sigma * sigma + variance)
+            if innovation < -gate:
+                scale = innovation / self.params.anchor_gate
+                variance = scale * scale - sigma * sigma
+                self.discounted = True
         self._update(1.0, -lag, -lag, innovation, variance)
         self.anchors += 1
         return innovation

@@ -38,6 +38,9 @@ own (a controller's dump, the rule-based ABS's every cycle, or a controller that
 a wheel it believed slipping), the wheel rolling with the road there is an anchor too, at no
 cost; once per such episode (re-armed when p_w exceeds ``rearm_pressure``): an unbraked wheel
 may drift off the road later (on an uphill grade it keeps its speed while the car slows).
+Such an anchor is less sure than a release's (an oscillating wheel that still slips can pass
+the test at a turning point): the filter weighs one far below v̂ at its gate and the
+pipeline answers it with a release (``request``: whatever σ says; its dump anchors again).
 No release below ``min_speed``, in the first ``settle`` seconds of braking, within
 ``min_interval`` of the last one, or after ``max_releases``. Every release's braking time
 counts in the stop's metrics like any other (docs/estimation.md has the trade-off measured).
@@ -168,6 +171,7 @@ class SpinUpRelease:
         "_last_end",
         "_low_since",
         "_pressure_before",
+        "_requested",
         "_restore_started",
         "_started",
         "_wheel",
@@ -204,6 +208,7 @@ class SpinUpRelease:
         self._head = 0
         self._armed = False
         self._low_since = math.inf
+        self._requested = False
         self._dt = -1.0
         self.disturbance = 0.0             # m/s², RMS; the lead-in's (the pipeline sets it)
 
@@ -280,16 +285,28 @@ class SpinUpRelease:
                 return self._restore(braking_time, dt, pressure, inlet_rate)
         if phase is ReleasePhase.IDLE:
             if not (self.count < p.max_releases and speed > p.min_speed and braking_time >= p.settle
-                    and braking_time - self._last_end >= p.min_interval and sigma > p.budget * speed):
+                    and braking_time - self._last_end >= p.min_interval
+                    and (sigma > p.budget * speed or self._requested)):
                 return None
             self.phase = ReleasePhase.DUMP
             self.count += 1
             self._started = braking_time
             self._pressure_before = pressure
+            if self._requested:
+                # Asked for after a doubtful anchor: this dump anchors again, once the wheel has
+                # been free for ``low_time`` within it.
+                self._requested = False
+                self._armed = True
+                self._low_since = math.inf
         elif braking_time - self._started >= p.timeout:
             return self._restore(braking_time, dt, pressure, inlet_rate)
         self.time_released += dt
         return RELEASE_COMMAND
+
+    def request(self) -> None:
+        """Release at the next step the rules allow, whatever σ says (an anchor far below v̂
+        that may have been a wheel that still slips: the release's own anchor tells)."""
+        self._requested = True
 
     def _restore(self, braking_time: float, dt: float, pressure: float, inlet_rate: float) -> ValveCommand:
         self.phase = ReleasePhase.RESTORE
