@@ -19,6 +19,15 @@ stuck              ``signal`` keeps its value at the window's start
 offset             ``signal`` + ``amount`` (a sensor step)
 noise              ``signal`` + N(0, ``sigma``) (clamped into the DBC range)
 out_of_range       ``signal``'s raw field set to all ones (beyond the DBC max), CRC valid
+edge_stop          the tone wheel's edges stop (ProductionSensors): the edge count keeps
+                   its value at the window's start, the newest edge's age grows with time
+                   (saturating at the field's maximum) while the wheel turns on
+edge_rate          the edge stream of a wheel ``amount`` rad/s faster: from the newest real
+                   edge at the window's start, virtual edges at the real edges' speed
+                   (``teeth`` per revolution, the last real period) plus ``amount``
+edge_jitter        each real edge's time moved by N(0, (``amount``·T)²), T the last real
+                   edge period (``amount``: relative, e.g. three times the tone wheel's
+                   tooth-pitch error); the newest edge's age shows it while it is newest
 =================  ===============================================================
 
 Signal faults re-encode the frame with the codec, keeping its alive counter and
@@ -30,6 +39,7 @@ from __future__ import annotations
 
 import heapq
 import itertools
+import math
 import random
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -41,8 +51,9 @@ from .bus import BusWrapper
 from .codec import Codec, crc8_profile2, default_codec
 from .errors import ConfigError
 
+EDGE_KINDS = ("edge_stop", "edge_rate", "edge_jitter")
 BUS_KINDS = ("drop", "delay", "duplicate", "bad_crc", "frozen_counter", "stuck", "offset", "noise",
-             "out_of_range")
+             "out_of_range", *EDGE_KINDS)
 NODE_KINDS = ("flood", "rogue_valves", "replay")
 
 
@@ -62,6 +73,7 @@ class Fault:
     sigma: float = 0.0
     rate: int = 1            # flood / rogue: frames per injector step
     seed: int = 1
+    teeth: int = 48          # edge_rate: the tone wheel's teeth (its pitch 2π/teeth)
 
     def __post_init__(self) -> None:
         if self.kind not in BUS_KINDS + NODE_KINDS:
@@ -70,6 +82,10 @@ class Fault:
             raise ConfigError("probability", "a probability in [0, 1]", self.probability)
         if self.end < self.start:
             raise ConfigError("end", f"a time after start = {self.start:g} s", self.end)
+        if self.kind in EDGE_KINDS and self.target != "ProductionSensors":
+            raise ConfigError("target", f"ProductionSensors (the frame with the edges) for {self.kind}", self.target)
+        if not 4 <= self.teeth <= 1000:
+            raise ConfigError("teeth", "a tooth count in [4, 1000]", self.teeth)
 
     def active(self, now: float) -> bool:
         return self.start <= now < self.end
@@ -109,6 +125,7 @@ class FaultyBus(BusWrapper):
         self._held: list[tuple[float, int, can.Message]] = []
         self._order = itertools.count()
         self._frozen: dict[int, Any] = {}      # id(fault) → the value captured at the window's start
+        self._edges: dict[int, _EdgeState] = {}   # id(fault) → an edge fault's state
         self._ids = {name: self.codec.frame_id(name) for name in {f.target for f in self.faults}}
         super().__init__(bus)
 
@@ -128,6 +145,8 @@ class FaultyBus(BusWrapper):
                 continue
             if not fault.active(now):
                 self._frozen.pop(id(fault), None)
+                if fault.kind in EDGE_KINDS:
+                    self._edge_state(fault, msg).observe(now, *self._edge_fields(fault.target, msg))
                 continue
             out = [altered for m in out for altered in self._apply(fault, m, now)]
         delay = 0.0
@@ -193,6 +212,14 @@ class FaultyBus(BusWrapper):
         # Signal faults: decode, change one value, re-encode with the same counter.
         decoded = self.codec.decode(msg.arbitration_id, bytes(data))
         values = {k: decoded.values[k] for k in self.codec.signals(name)}
+        if kind in EDGE_KINDS:
+            state = self._edge_state(fault, msg)
+            count, age = state.apply(now, int(values["wheel_edge_count"]), float(values["wheel_edge_age"]), rng)
+            values["wheel_edge_count"] = count
+            values["wheel_edge_age"] = age
+            stats.altered += 1
+            stats.event(now)
+            return [_copy(msg, self.codec.encode(name, values, decoded.counter))]
         value = values[fault.signal]
         if kind == "stuck":
             value = self._frozen.setdefault(id(fault), value)
@@ -206,10 +233,91 @@ class FaultyBus(BusWrapper):
         stats.event(now)
         return [_copy(msg, self.codec.encode(name, values, decoded.counter))]
 
+    def _edge_state(self, fault: Fault, msg: can.Message) -> _EdgeState:
+        state = self._edges.get(id(fault))
+        if state is None:
+            age_max = self.codec.signal_range(fault.target, "wheel_edge_age")[1]
+            state = self._edges[id(fault)] = _EdgeState(fault, age_max)
+        return state
+
+    def _edge_fields(self, name: str, msg: can.Message) -> tuple[int, float]:
+        values = self.codec.decode(msg.arbitration_id, bytes(msg.data)).values
+        return int(values["wheel_edge_count"]), float(values["wheel_edge_age"])
+
     def _seal(self, name: str, data: bytearray) -> None:
         data_id = self.codec.data_id(name)
         if data_id is not None:
             data[0] = crc8_profile2(bytes(data), data_id)
+
+
+class _EdgeState:
+    """An edge fault's view of the real edge stream (followed before its window too) and
+    what it sends in the window (module docstring: edge_*)."""
+
+    def __init__(self, fault: Fault, age_max: float) -> None:
+        self.kind = fault.kind
+        self.amount = fault.amount
+        self.pitch = 2.0 * math.pi / fault.teeth
+        self.modulus = 256
+        self.age_max = age_max
+        self.count = -1                          # the real stream's last count (−1: none yet)
+        self.edge_time = -math.inf               # its newest edge's time, s
+        self.period = math.inf                   # its last edge period, s
+        self.started = False
+        self.frozen_count = 0                    # edge_stop, edge_rate: the count sent
+        self.frozen_time = 0.0                   # the newest edge sent, s
+        self.phase = 0.0                         # edge_rate: pitches since the last virtual edge
+        self.last = 0.0
+        self.jitter = 0.0                        # edge_jitter: the newest edge's shift, s
+
+    def observe(self, now: float, count: int, age: float) -> bool:
+        """Follow the real stream; True if this frame brought a real edge."""
+        if self.count < 0:
+            self.count = count
+            if age < self.age_max:
+                self.edge_time = now - age
+            return False
+        delta = (count - self.count) % self.modulus
+        self.count = count
+        if delta == 0 or age >= self.age_max:
+            return False
+        t = now - age
+        if t > self.edge_time > -math.inf:
+            self.period = (t - self.edge_time) / delta
+        self.edge_time = t
+        return True
+
+    def _start(self, now: float) -> None:
+        self.started = True
+        self.frozen_count = self.count
+        self.frozen_time = self.edge_time if self.edge_time > -math.inf else now
+        self.last = now
+        if math.isfinite(self.period):
+            speed = self.pitch / self.period + self.amount
+            self.phase = min(max((now - self.frozen_time) * speed / self.pitch, 0.0), 0.999)
+
+    def apply(self, now: float, count: int, age: float, rng: random.Random) -> tuple[int, float]:
+        """The frame's (edge count, edge age) as the fault makes them."""
+        new = self.observe(now, count, age)
+        if not self.started:
+            self._start(now)
+        if self.kind == "edge_stop":
+            return self.frozen_count, min(now - self.frozen_time, self.age_max)
+        if self.kind == "edge_jitter":
+            if new and math.isfinite(self.period):
+                self.jitter = rng.gauss(0.0, self.amount * self.period)
+            return count, min(max(age - self.jitter, 0.0), self.age_max)
+        # edge_rate: the virtual wheel's angle, in pitches, at the real speed plus amount.
+        speed = (self.pitch / self.period if math.isfinite(self.period) else 0.0) + self.amount
+        h = now - self.last
+        self.last = now
+        if speed > 0.0 and h > 0.0:
+            self.phase += speed * h / self.pitch
+            while self.phase >= 1.0:
+                self.phase -= 1.0
+                self.frozen_count = (self.frozen_count + 1) % self.modulus
+                self.frozen_time = now - self.phase * self.pitch / speed
+        return self.frozen_count, min(max(now - self.frozen_time, 0.0), self.age_max)
 
 
 def _copy(msg: can.Message, data: bytes) -> can.Message:

@@ -50,6 +50,9 @@ class Dtc(enum.IntEnum):
     LOOP_OVERRUN = 4
     INTERNAL_EXCEPTION = 5
     BUS_FAULT = 6
+    WHEEL_SPEED_IMPLAUSIBLE = 7     # a plausibility check (ecu.plausibility): FAILSAFE until restart
+    PRESSURE_IMPLAUSIBLE = 8
+    ACCELEROMETER_IMPLAUSIBLE = 9
 
 
 class EcuFault(enum.IntFlag):

@@ -78,6 +78,7 @@ class Case:
     restart_plant: tuple[float, float] | None = None
     forces_base_braking: bool = False       # the expected reaction is base braking (wheel lock allowed)
     attacks: tuple[Attack, ...] = ()
+    detection_limit: float | None = None    # s from the onset to the detection (None: 3 cycles of the frame)
 
 
 def default_cases() -> list[Case]:
@@ -97,7 +98,7 @@ def default_cases() -> list[Case]:
         Case("frozen_counter_100ms", "PlantSensors alive counter frozen for 100 ms",
              (Fault("frozen_counter", 1.0, 1.1),), forces_base_braking=True),
         Case("stuck_wheel_speed_200ms", "wheel_speed stuck at its value for 200 ms (E2E valid)",
-             (Fault("stuck", 1.0, 1.2, signal=ws),)),
+             (Fault("stuck", 1.0, 1.2, signal=ws),), forces_base_braking=True, detection_limit=0.05),
         Case("unknown_id_flood", "5 frames of unknown IDs per ms, 1–3 s", (Fault("flood", 1.0, 3.0, rate=5),)),
         Case("command_loss_10pct", "10 % random loss of ValveCommand, 1–5 s",
              (Fault("drop", 1.0, 5.0, target="ValveCommand", probability=0.10),)),
@@ -109,9 +110,18 @@ def default_cases() -> list[Case]:
              (Fault("delay", 1.0, 3.0, jitter=0.002),)),
         Case("duplicate", "every PlantSensors frame sent twice, 1–3 s", (Fault("duplicate", 1.0, 3.0),)),
         Case("sensor_step_+10rad/s", "wheel_speed + 10 rad/s, 1–1.5 s (E2E valid)",
-             (Fault("offset", 1.0, 1.5, signal=ws, amount=10.0),)),
+             (Fault("offset", 1.0, 1.5, signal=ws, amount=10.0),), forces_base_braking=True, detection_limit=0.003),
         Case("sensor_noise_1rad/s", "wheel_speed + N(0, 1 rad/s), 1–3 s (E2E valid)",
-             (Fault("noise", 1.0, 3.0, signal=ws, sigma=1.0),)),
+             (Fault("noise", 1.0, 3.0, signal=ws, sigma=1.0),), forces_base_braking=True, detection_limit=0.02),
+        Case("stuck_pressure_200ms", "chamber_pressure stuck at its value for 200 ms (E2E valid)",
+             (Fault("stuck", 1.0, 1.2, signal="chamber_pressure"),), forces_base_braking=True, detection_limit=0.05),
+        Case("pressure_offset_-3MPa", "chamber_pressure − 3 MPa (a lost zero), 1–1.5 s (E2E valid)",
+             (Fault("offset", 1.0, 1.5, signal="chamber_pressure", amount=-3e6),), forces_base_braking=True,
+             detection_limit=0.05),
+        Case("stuck_accelerometer_200ms", "longitudinal_acceleration stuck at its value for 200 ms (E2E valid; "
+             "production preset)", (Fault("stuck", 1.0, 1.2, target="ProductionSensors",
+                                          signal="longitudinal_acceleration"),), forces_base_braking=True,
+             detection_limit=0.05),
         Case("out_of_range_50ms", "vehicle_speed beyond the DBC max for 50 ms (CRC valid)",
              (Fault("out_of_range", 1.0, 1.05, signal="vehicle_speed"),), forces_base_braking=True),
         Case("slip_target_loss", "every SlipTarget frame lost, 1–3 s", (Fault("drop", 1.0, 3.0, target="SlipTarget"),)),
@@ -143,11 +153,25 @@ def case_for(case: Case, scenario: Any) -> tuple[Case, str | None]:
 
     sensor = default_codec().sensor_frame(scenario.sensor_preset)
     if sensor != "PlantSensors":
+        translated = []
         for f in case.faults:
             if f.target == "PlantSensors" and f.kind in _SIGNAL_KINDS:
-                why = (f"every raw value of {sensor}'s fields is in its range" if f.kind == "out_of_range"
-                       else f"no {f.signal} on the {scenario.sensor_preset} bus")
-                return case, f"{f.kind} on PlantSensors.{f.signal}: {why} (sensor faults in edge terms: a later issue)"
+                edge = _in_edge_terms(f, scenario)
+                if edge is None:
+                    why = (f"every raw value of {sensor}'s fields is in its range" if f.kind == "out_of_range"
+                           else f"no {f.signal} on the {scenario.sensor_preset} bus")
+                    return case, f"{f.kind} on PlantSensors.{f.signal}: {why}"
+                translated.append(edge)
+            else:
+                translated.append(f)
+        if tuple(translated) != case.faults:
+            words = [_EDGE_WORDS[f.kind] for f in translated if f.kind in _EDGE_WORDS]
+            case = replace(case, faults=tuple(translated),
+                           description=case.description + (f"; in edge terms: {'; '.join(words)}" if words else ""))
+    else:
+        for f in case.faults:
+            if f.target != "PlantSensors" and f.kind in _SIGNAL_KINDS and f.signal == "longitudinal_acceleration":
+                return case, f"{f.kind} on {f.target}.{f.signal}: no accelerometer on the ideal bus"
     onset = scenario.plant.brake_onset
     if sensor == "PlantSensors" and onset == 0.0:
         return case, None
@@ -163,12 +187,41 @@ def case_for(case: Case, scenario: Any) -> tuple[Case, str | None]:
     return replace(case, faults=faults, attacks=attacks, kill_ecu=kill, restart_plant=restart), None
 
 
+_EDGE_WORDS = {"edge_stop": "the edges stop while the wheel turns",
+               "edge_rate": "the edge rate of a wheel faster by the amount",
+               "edge_jitter": "edge-time jitter of three times the tooth-pitch error"}
+
+
+def _in_edge_terms(fault: Fault, scenario: Any) -> Fault | None:
+    """A PlantSensors signal fault as the production preset's sensors would show it: on
+    wheel_speed in edge terms (stuck: the edges stop; offset: the edge rate of a wheel
+    ``amount`` rad/s faster; noise: edge-time jitter of three times the tone wheel's own
+    tooth-pitch error), on chamber_pressure the same fault on brake_pressure; None for
+    the rest (no such signal, or every raw value in range)."""
+    from dataclasses import replace
+
+    sensors = scenario.plant.sensors
+    target = "ProductionSensors"
+    if fault.signal == "wheel_speed":
+        if fault.kind == "stuck":
+            return replace(fault, kind="edge_stop", target=target, signal="wheel_edge_count")
+        if fault.kind == "offset":
+            return replace(fault, kind="edge_rate", target=target, signal="wheel_edge_count",
+                           teeth=sensors.wheel_teeth)
+        if fault.kind == "noise":
+            return replace(fault, kind="edge_jitter", target=target, signal="wheel_edge_count",
+                           amount=3.0 * sensors.tooth_pitch_error, sigma=0.0)
+    if fault.signal == "chamber_pressure" and fault.kind in ("stuck", "offset", "noise"):
+        return replace(fault, target=target, signal="brake_pressure")
+    return None
+
+
 def skipped_row(case: Case, reason: str) -> dict[str, Any]:
     """The row of a case that does not apply to the scenario's sensors."""
     nan = math.nan
     return {"name": case.name, "description": case.description, "skipped": reason, "applies": False,
             "detected": None, "detection_time_s": None, "mode": "—", "modes_seen": [], "dtc": "—",
-            "plant_reaction": "—", "detection_limit_s": None, "slip_mae": nan, "stop_distance_m": nan,
+            "plant_reaction": "—", "detection_limit_s": None, "dtc_time_s": None, "slip_mae": nan, "stop_distance_m": nan,
             "wheel_lock_s": nan, "longest_lock_s": nan, "vehicle_stopped": None, "lost_frames": 0,
             "unlogged_frames": 0, "forces_base_braking": case.forces_base_braking, "applied_forged_frames": 0,
             "secoc_failures": 0, "meets_targets": None}
@@ -262,6 +315,8 @@ def run_case(scenario_name: str, case: Case | None, *, dt: float = 1e-3, control
     onset_signature = None
     detected_at: float | None = None
     first_event: float | None = None
+    dtc_at: float | None = None
+    onset_dtc = Dtc.NONE
     started = time.perf_counter()
 
     def drain_log() -> None:
@@ -324,6 +379,7 @@ def run_case(scenario_name: str, case: Case | None, *, dt: float = 1e-3, control
                 events.append(case.restart_plant[0])
             if events and first_event is None:
                 first_event = min(events)
+                onset_dtc = ecu.dtc if ecu_alive else Dtc.NONE
                 onset_signature = _signature(ecu, plant) if not (case and (case.kill_ecu or case.restart_plant)) \
                     else None
             if first_event is not None:
@@ -333,6 +389,8 @@ def run_case(scenario_name: str, case: Case | None, *, dt: float = 1e-3, control
                         onset_signature = _FAULT_FREE_SIGNATURE
                     if sig != onset_signature:
                         detected_at = now
+                if ecu_alive and dtc_at is None and ecu.dtc != onset_dtc:
+                    dtc_at = now
                 if ecu_alive:
                     if _MODE_RANK[ecu.mode] > _MODE_RANK[worst]:
                         worst = ecu.mode
@@ -388,7 +446,9 @@ def run_case(scenario_name: str, case: Case | None, *, dt: float = 1e-3, control
         "dtc": last_dtc.name.lower(),
         "plant_reaction": ("valves de-energised" if plant.valve_timeouts else "none")
         + (f", {sum(plant.health.errors.values())} receive errors" if sum(plant.health.errors.values()) else ""),
-        "detection_limit_s": 3 * _cycle_of(case),
+        "detection_limit_s": case.detection_limit if case and case.detection_limit is not None
+        else 3 * _cycle_of(case),
+        "dtc_time_s": (dtc_at - first_event) if dtc_at is not None and first_event is not None else None,
         "slip_mae": metrics.slip_mae,
         "stop_distance_m": metrics.stop_distance_m,
         "wheel_lock_s": metrics.wheel_lock_s,
@@ -416,7 +476,8 @@ def _cycle_of(case: Case | None) -> float:
     timeout detects the fault first); PlantSensors for node kills and restarts."""
     codec = default_codec()
     names = [f.target for f in case.faults if f.kind in ("drop", "delay", "duplicate", "bad_crc", "frozen_counter",
-                                                          "stuck", "offset", "noise", "out_of_range")] if case else []
+                                                          "stuck", "offset", "noise", "out_of_range", "edge_stop",
+                                                          "edge_rate", "edge_jitter")] if case else []
     return min((codec.cycle_time(n) for n in names), default=codec.cycle_time("PlantSensors"))
 
 
@@ -478,16 +539,17 @@ def markdown(result: dict[str, Any]) -> str:
              f"dt = {result['dt'] * 1e3:g} ms, "
              f"{result['clock']}. Baseline: slip MAE {base['slip_mae']:.5f}, stop {format_value(base['stop_distance_m'])} m, "
              f"lock {base['wheel_lock_s']:.3f} s.", "",
-             "| case | detected | detection ms | ECU mode | DTC | plant | slip MAE | stop m (Δ) | lock s (longest) | "
-             "stopped | lost / unlogged frames | forged frames applied | SecOC failures | targets |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "| case | detected | detection ms | DTC ms | ECU mode | DTC | plant | slip MAE | stop m (Δ) | "
+             "lock s (longest) | stopped | lost / unlogged frames | forged frames applied | SecOC failures | targets |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in result["cases"]:
         if r.get("skipped"):
-            lines.append(f"| {r['name']} | skipped: {r['skipped']} |" + " |" * 12 + " n/a |")
+            lines.append(f"| {r['name']} | skipped: {r['skipped']} |" + " |" * 13 + " n/a |")
             continue
         det = "—" if r["detection_time_s"] is None else f"{r['detection_time_s'] * 1e3:.0f}"
+        dtc_ms = "—" if r.get("dtc_time_s") is None else f"{r['dtc_time_s'] * 1e3:.0f}"
         delta = r.get("stop_distance_vs_baseline_m")
-        lines.append(f"| {r['name']} | {format_value(r['detected'])} | {det} | {r['mode']} | {r['dtc']} | {r['plant_reaction']} | "
+        lines.append(f"| {r['name']} | {format_value(r['detected'])} | {det} | {dtc_ms} | {r['mode']} | {r['dtc']} | {r['plant_reaction']} | "
                      f"{r['slip_mae']:.5f} | {format_value(r['stop_distance_m'], 5)} ({'—' if delta is None else f'{delta:+.2f}'}) | "
                      f"{r['wheel_lock_s']:.3f} ({r['longest_lock_s']:.3f}) | {format_value(r['vehicle_stopped'])} | "
                      f"{r['lost_frames']} / {r['unlogged_frames']} | {r.get('applied_forged_frames', 0)} | "
@@ -538,7 +600,8 @@ def _cmd_faults(args: argparse.Namespace) -> int:
             print(f"  {row['name']:<26} skipped: {row['skipped']}", flush=True)
             return
         det = "—" if row["detection_time_s"] is None else f"{row['detection_time_s'] * 1e3:.0f} ms"
-        print(f"  {row['name']:<26} detected {format_value(row['detected']):<4} {det:>6}  mode {row['mode']:<9} "
+        dtc_ms = "—" if row.get("dtc_time_s") is None else f"{row['dtc_time_s'] * 1e3:.0f} ms"
+        print(f"  {row['name']:<26} detected {format_value(row['detected']):<4} {det:>6}  DTC after {dtc_ms:>6}  mode {row['mode']:<9} "
               f"dtc {row['dtc']:<20} slip_mae {row['slip_mae']:.5f}  stop {format_value(row['stop_distance_m'], 5):>7} m  "
               f"lock {row['wheel_lock_s']:.3f} s  stopped {format_value(row['vehicle_stopped'])}  lost {row['lost_frames']} unlogged {row['unlogged_frames']}"
               f"  forged applied {row['applied_forged_frames']}  secoc {row['secoc_failures']}",

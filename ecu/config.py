@@ -22,6 +22,8 @@ from .base import Controller
 from .core import EcuCore
 from .estimation.delay import DELAY_MODELS, NOMINAL_DELAY, default_delay_model, known_delay
 from .estimation.pipeline import ProductionPipeline
+from .plausibility import PlausibilityMonitor
+from .plausibility_params import PlausibilityParams
 
 TRIGGERS = ("frame", "timer")
 CLOCKS = ("lockstep", "realtime")
@@ -52,6 +54,9 @@ class EcuConfig:
     constant ``delay_nominal`` s, the ECU's calibration value; ``delay`` is ignored); None:
     the sensor preset's (``ecu.estimation.delay``: exact with ideal, nominal with production).
     ``known_delay`` is the T(t) the controllers and the estimators are told.
+    plausibility: the sensor plausibility checks run (``ecu.plausibility``; a confirmed
+    fault latches FAILSAFE until the ECU restarts); plausibility_params: their bounds and
+    counts (a ``PlausibilityParams``, or in a mapping a table of its field names).
     """
 
     dt: float = 1e-3
@@ -73,6 +78,8 @@ class EcuConfig:
     wheel_teeth: int = 48
     delay_model: str | None = None
     delay_nominal: float = NOMINAL_DELAY
+    plausibility: bool = True
+    plausibility_params: PlausibilityParams = PlausibilityParams()
 
     def __post_init__(self) -> None:
         require_range("dt", self.dt, 1e-4, 0.02)
@@ -100,6 +107,10 @@ class EcuConfig:
         if self.delay_model is not None and self.delay_model not in DELAY_MODELS:
             raise ConfigError("delay_model", f"one of {', '.join(DELAY_MODELS)}", self.delay_model)
         require_range("delay_nominal", self.delay_nominal, 0.0, 0.5)
+        if not isinstance(self.plausibility, bool):
+            raise ConfigError("plausibility", "true or false", self.plausibility)
+        if not isinstance(self.plausibility_params, PlausibilityParams):
+            raise ConfigError("plausibility_params", "a table of plausibility parameters", self.plausibility_params)
 
     @property
     def lockstep(self) -> bool:
@@ -147,6 +158,8 @@ def add_ecu_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the plant's sensor preset, the frame this ECU reads: ideal (default; PlantSensors) "
                              "or production (ProductionSensors: tone-wheel edges, pressure ADC, accelerometer)")
     parser.add_argument("--wheel-teeth", type=int, default=48, help="production: the tone wheel's teeth (default 48)")
+    parser.add_argument("--no-plausibility", dest="plausibility", action="store_false",
+                        help="switch the sensor plausibility checks off (ecu.plausibility; on by default)")
     add_delay_model_arguments(parser)
     add_profile_arguments(parser)
 
@@ -180,6 +193,7 @@ def ecu_config(source: argparse.Namespace | Mapping[str, Any]) -> EcuConfig:
             "sensors": getattr(ns, "sensors", "ideal"), "wheel_teeth": getattr(ns, "wheel_teeth", 48),
             "delay_model": getattr(ns, "delay_model", None),
             "delay_nominal": getattr(ns, "delay_nominal", NOMINAL_DELAY),
+            "plausibility": getattr(ns, "plausibility", True),
         }
     else:
         values = dict(source)
@@ -188,6 +202,9 @@ def ecu_config(source: argparse.Namespace | Mapping[str, Any]) -> EcuConfig:
                 raise ConfigError(f"ecu.{key}", f"one of {', '.join(sorted(_FIELDS))}")
     if "profile" in values:
         values["profile"] = profile_settings(values["profile"])
+    table = values.get("plausibility_params")
+    if isinstance(table, Mapping):
+        values["plausibility_params"] = PlausibilityParams().with_values(table)
     delay = values.get("delay")
     if isinstance(delay, Mapping):
         values["delay"] = DelaySchedule(**{k: delay[k] for k in ("mean", "amplitude", "frequency") if k in delay})
@@ -221,7 +238,19 @@ def build_core(config: EcuConfig, controller: Controller | None = None) -> EcuCo
     estimator = SlipTargetEstimator(replace(SlipTargetEstimatorParams(), delay=config.known_delay))
     return EcuCore(controller if controller is not None else build_controller(config), estimator,
                    stop_speed=config.stop_speed, default_slip_target=config.default_slip_target,
-                   slip_target=config.slip_target, pipeline=build_pipeline(config))
+                   slip_target=config.slip_target, pipeline=build_pipeline(config),
+                   plausibility=build_plausibility(config))
+
+
+def build_plausibility(config: EcuConfig) -> PlausibilityMonitor | None:
+    """The sensor plausibility checks of ``config`` (the production preset's edge check with
+    its tone wheel's pitch); None when switched off."""
+    if not config.plausibility:
+        return None
+    import math
+
+    pitch = 2.0 * math.pi / config.wheel_teeth if config.sensors == "production" else 0.0
+    return PlausibilityMonitor(config.plausibility_params, pitch)
 
 
 def build_pipeline(config: EcuConfig) -> ProductionPipeline | None:

@@ -22,6 +22,12 @@ comes first: it turns the ``ProductionReading`` into ω̂, x̂2 and v̂, which t
 estimator and the controller get instead of the bench's values. Before the brake (the
 lead-in, while the pipeline calibrates) the core is PASSIVE; during a spin-up release
 the release's valves go out and the controller is not stepped (docs/estimation.md).
+The sensor plausibility checks (``ecu.plausibility``) run on every braking step with a
+fresh reading, after the slip-target estimator (whose friction observer they read) and
+before the controller; a confirmed fault latches the core in FAILSAFE (base braking, the
+command's mode FAILSAFE, ``fault`` the DTC) until ``reset`` (a restarted ECU). They only
+read: without a fault the commands are those of a core without them, bit for bit.
+
 The core never reads a clock or a socket; the node shell decides, with
 ``ecu.supervisor``, whether a step runs at all.
 """
@@ -31,16 +37,20 @@ from __future__ import annotations
 from typing import Any
 
 from abs_common.errors import ConfigError
-from abs_common.frames import ProductionReading, SensorReading, SlipTargetHint, ValveCommand
+from abs_common.frames import BASE_BRAKING, ProductionReading, SensorReading, SlipTargetHint, ValveCommand
 from abs_common.params import require_range
 from abs_common.wire import AbsMode
 
 from .base import Controller, ControllerDiagnostics, ControllerInput
 from .estimation.pipeline import ProductionPipeline
+from .plausibility import PlausibilityMonitor
 from .slip_estimator import SLIP_TARGET_MODES, SlipTargetEstimator
 
 PASSIVE_COMMAND = ValveCommand(1.0, 0.0, AbsMode.PASSIVE)
 """Below the stop speed the ABS hands back to base braking."""
+
+FAILSAFE_COMMAND = BASE_BRAKING
+"""A confirmed sensor fault: ABS off, base braking (inlet open, outlet closed), mode FAILSAFE."""
 
 
 class EcuCore:
@@ -54,6 +64,8 @@ class EcuCore:
     ``pipeline``: the production preset's measurement pipeline (``ecu.estimation``: ω from
     edges, calibrated pressure, v̂, the spin-up releases); None for the ideal preset, whose
     ``SensorReading`` goes to the controller as it is.
+    ``plausibility``: the sensor plausibility checks (``ecu.plausibility``; they read the
+    estimator's friction observer, so they need ``estimator``); None: no checks.
 
     Raises:
         ConfigError: a value out of its range or an unknown slip-target mode.
@@ -62,7 +74,8 @@ class EcuCore:
     def __init__(self, controller: Controller, estimator: SlipTargetEstimator | None = None, *,
                  stop_speed: float = 1.0,
                  default_slip_target: float = 0.1, slip_target: str = "hint", switch_rate: float = 2.0,
-                 pipeline: ProductionPipeline | None = None) -> None:
+                 pipeline: ProductionPipeline | None = None,
+                 plausibility: PlausibilityMonitor | None = None) -> None:
         require_range("stop_speed", stop_speed, 0.0, 50.0)
         require_range("default_slip_target", default_slip_target, 0.0, 1.0, low_open=True)
         require_range("switch_rate", switch_rate, 0.0, 1e3, low_open=True)
@@ -77,6 +90,9 @@ class EcuCore:
         self.mode = slip_target
         self.switch_rate = switch_rate
         self.pipeline = pipeline
+        if plausibility is not None and estimator is None:
+            raise ConfigError("plausibility", "an online slip-target estimator (its friction observer) beside it")
+        self.plausibility = plausibility
         if slip_target == "estimate":
             # A controller that looks its friction curve up from the hint must stop doing so:
             # an estimated target can equal a table value by chance.
@@ -96,6 +112,11 @@ class EcuCore:
             self.estimator.reset()
         if self.pipeline is not None:
             self.pipeline.reset()
+        if self.plausibility is not None:
+            self.plausibility.reset()
+        self.fault = 0                                    # a confirmed plausibility fault's Dtc (latched)
+        self._inlet = 1.0                                 # the duties that act over the next sample's step
+        self._outlet = 0.0
         self.measured: SensorReading | None = None       # what the last step measured (ω̂, x̂2, v̂)
         self.slip_target = self.default_slip_target      # the bench's newest target
         self.surface_code = 0
@@ -121,21 +142,49 @@ class EcuCore:
         ``samples`` the plant's sample periods since the previous fresh reading (0: the same
         reading again), the pipeline's time base.
 
+        ``samples`` (either preset): 0 says the reading is the last one again (a step on the
+        last valid values), which the plausibility checks skip.
+
+        A confirmed plausibility fault returns ``FAILSAFE_COMMAND`` from then on (``fault``).
+
         Raises:
             ValueError: the controller returned duties outside [0, 1] (a defect the
                 node's loop boundary turns into FAILSAFE); a ProductionReading without a
                 pipeline.
         """
+        if self.fault:
+            return FAILSAFE_COMMAND
         if self.pipeline is not None:
-            return self._step_estimated(reading, dt, hint_fresh, samples)
-        if isinstance(reading, ProductionReading):
-            raise ValueError("a ProductionReading needs a core with a measurement pipeline "
-                             "(ecu.config: sensors = production)")
-        self.measured = reading
-        if reading.vehicle_speed < self.stop_speed:
-            return PASSIVE_COMMAND
-        target, code = self._target(reading, dt, hint_fresh)
-        return self._control(reading, target, code, dt)
+            out = self._step_estimated(reading, dt, hint_fresh, samples)
+        else:
+            if isinstance(reading, ProductionReading):
+                raise ValueError("a ProductionReading needs a core with a measurement pipeline "
+                                 "(ecu.config: sensors = production)")
+            self.measured = reading
+            if reading.vehicle_speed < self.stop_speed:
+                out = PASSIVE_COMMAND
+            else:
+                target, code = self._target(reading, dt, hint_fresh)
+                monitor = self.plausibility
+                if monitor is not None and samples > 0 and self._check_ideal(monitor, reading, dt * samples):
+                    return FAILSAFE_COMMAND
+                out = self._control(reading, target, code, dt)
+        self._inlet = out.inlet_duty
+        self._outlet = out.outlet_duty
+        return out
+
+    def _check_ideal(self, monitor: PlausibilityMonitor, reading: SensorReading, h: float) -> bool:
+        """The plausibility checks on an ideal-preset sample; True: a fault was confirmed."""
+        estimator = self.estimator
+        assert estimator is not None
+        observer = estimator.observer
+        fault = monitor.update(h, reading.wheel_speed, observer.wheel_acceleration, reading.chamber_pressure,
+                               observer.wheel_cylinder_pressure, reading.vehicle_speed, observer.friction,
+                               self._inlet, self._outlet)
+        if fault:
+            self.fault = fault
+            return True
+        return False
 
     def _target(self, reading: SensorReading, dt: float, hint_fresh: bool) -> tuple[float, int]:
         """The slip target for this step and its surface code (0 unless it is the hint's):
@@ -196,6 +245,17 @@ class EcuCore:
         if estimator is not None:
             observer = estimator.observer
             pipeline.friction(observer.friction, observer.wheel_cylinder_pressure)
+            monitor = self.plausibility
+            if monitor is not None and samples > 0:
+                edges = pipeline.edges
+                fault = monitor.update_edges(dt * samples, edges.new_edge, edges.wheel_speed, edges.mid,
+                                             reading.wheel_edge_age, observer.wheel_acceleration,
+                                             measured.chamber_pressure, observer.wheel_cylinder_pressure,
+                                             observer.friction, reading.longitudinal_acceleration,
+                                             self._inlet, self._outlet)
+                if fault:
+                    self.fault = fault
+                    return FAILSAFE_COMMAND
         override = pipeline.override
         if override is not None:
             self.steps += 1

@@ -279,18 +279,20 @@ class EcuNode:
             else:
                 reading = self.last_reading
                 assert reading is not None          # the supervisor has seen a fresh frame
-                if isinstance(reading, ProductionReading):
-                    out = self.core.step(reading, self.config.dt, hint_fresh=not sup.hint_stale, samples=self._samples)
-                    self._samples = 0
-                else:
-                    out = self.core.step(reading, self.config.dt, hint_fresh=not sup.hint_stale)
-                if out.mode is AbsMode.PASSIVE:
-                    mode = AbsMode.PASSIVE
+                # samples: the plant's sample periods since the last step (0: the last values again).
+                out = self.core.step(reading, self.config.dt, hint_fresh=not sup.hint_stale, samples=self._samples)
+                self._samples = 0
+                if out.mode is AbsMode.FAILSAFE:
+                    # A confirmed plausibility fault (ecu.plausibility): latched until a restart.
+                    sup.plausibility_fault(Dtc(self.core.fault))
+                    command = BASE_BRAKING
+                elif out.mode is AbsMode.PASSIVE:
                     command = out
+                    sup.controlled(AbsMode.PASSIVE)
                 else:
                     mode = AbsMode.ACTIVE if sup.fresh else AbsMode.DEGRADED
                     command = out if out.mode is mode else ValveCommand(out.inlet_duty, out.outlet_duty, mode)
-                sup.controlled(mode)
+                    sup.controlled(mode)
         except Exception:
             self._exception("controller step", "controller step failed (step %d, context %r): FAILSAFE",
                             self.steps, (self.last_reading, self.core.slip_target))

@@ -12,7 +12,9 @@ Modes (``abs_common.wire.AbsMode``)::
                (older than their timeout: 3 cycles of PlantSensors)
     FAILSAFE   ABS off, base braking: sensor data stale beyond ``failsafe_after``,
                or an exception in a step; left after ``recovery_frames`` fresh
-               frames in a row
+               frames in a row. A confirmed plausibility fault (``ecu.plausibility``,
+               ``plausibility_fault``) latches it until the ECU restarts: a sensor that
+               lies in well-formed frames is not trusted again on fresh frames
 
 A fresh sensor frame is one with a new alive counter that passed every check
 (``FrameStatus.FRESH``); a repeated or out-of-order counter never refreshes the
@@ -100,6 +102,7 @@ class Supervisor:
         self.foreign_commands = 0
         self.bus_errors = 0
         self.overruns = 0
+        self.latched = False           # a plausibility fault: FAILSAFE until the ECU restarts
 
     @property
     def fault_flags(self) -> EcuFault:
@@ -171,6 +174,16 @@ class Supervisor:
         self.mode = AbsMode.FAILSAFE
         self.valid_run = 0
 
+    def plausibility_fault(self, dtc: Dtc) -> None:
+        """A sensor plausibility fault confirmed by the core (``ecu.plausibility``): FAILSAFE,
+        its DTC, latched until the ECU restarts (a new ``Supervisor``)."""
+        if not self.latched:
+            log.error("sensor implausible (%s): FAILSAFE (base braking) until the ECU restarts", dtc.name.lower())
+        self.latched = True
+        self.dtc = dtc
+        self.mode = AbsMode.FAILSAFE
+        self.valid_run = 0
+
     def overrun(self, happened: bool) -> None:
         """A control step ended after its deadline (``happened``): counted, flagged while it
         lasts, DTC loop_overrun."""
@@ -203,6 +216,9 @@ class Supervisor:
         staleness is flagged too (the last hint is kept: it is a target, not a sensor)."""
         cfg = self.config
         health = self.health
+        if self.latched:
+            self.mode = AbsMode.FAILSAFE
+            return Verdict.BASE_BRAKING
         if not cfg.lockstep and self.hint in health.last_valid and health.stale(self.hint, now):
             if not self.flags & _HINT_TIMEOUT:
                 self.dtc = Dtc.SLIP_TARGET_TIMEOUT
