@@ -30,8 +30,9 @@ jump (wheel speed)
 noise (wheel speed)
     White measurement noise n makes successive one-step innovations anti-correlated
     (e_k = n_k − n_(k−1) + …, so E[e_k·e_(k−1)] = −σ²) where a wheel's own dynamics make
-    them of one sign for many steps. The exponential average of −e_k·e_(k−1)/(ω² + 1)
-    (weight ``noise_weight``) above ``noise_threshold`` (``edge_noise_threshold`` on the
+    them of one sign for many steps. Each innovation is scaled by its bound (``jump_rate``·Δt
+    + the allowance, Δt the time since the previous sample), and the exponential average of
+    −ẽ_k·ẽ_(k−1) (weight ``noise_weight``) above ``noise_threshold`` (``edge_noise_threshold`` on the
     production preset's edge periods) for ``noise_cycles`` samples.
 stuck (wheel speed)
     The same ω for ``frozen_cycles`` samples, the wheel turning (ω > ``min_wheel_speed``),
@@ -53,7 +54,8 @@ stuck (pressure)
     The same pressure for ``pressure_frozen_cycles`` samples while the valves' flow
     (x2' = D1·g2·sqrt(p0 − x2) − D2·g3·sqrt(x2) + d2, |d2| ≤ ``pressure_disturbance``·g2·
     sqrt(p0 − 4 MPa), with the command that acted on each sample) says it moved by more
-    than ``pressure_min_change``.
+    than ``pressure_min_change``, the pressure above ``pressure_min`` (below it the driver may
+    not brake: no flow reaches the chamber whatever the valves).
 stuck (accelerometer, production preset)
     The same reading for ``accel_frozen_cycles`` samples: a live accelerometer's noise is
     larger than its 1 mm/s² step.
@@ -105,7 +107,8 @@ class PlausibilityMonitor:
         self._allowance = params.speed_allowance
         self._relative = params.relative_allowance
         self._jump_cycles = params.jump_cycles
-        self._noise_threshold = params.edge_noise_threshold if pitch > 0.0 else params.noise_threshold
+        self._noise_threshold = params.noise_threshold
+        self._pressure_min = params.pressure_min
         self._noise_weight = params.noise_weight
         self._noise_cycles = params.noise_cycles
         self._frozen_cycles = params.frozen_cycles
@@ -244,8 +247,9 @@ class PlausibilityMonitor:
             self._anchor_t = t
             self._anchor_w = w
             self._anchor_a = a
-        e1 = w - self._prev_w - self._prev_a * (t - self._prev_t)
-        noise = self._noise + self._noise_weight * (-e1 * self._prev_e / (w * w + 1.0) - self._noise)
+        step = t - self._prev_t
+        e1 = (w - self._prev_w - self._prev_a * step) / (self._jump_rate * step + allowance)
+        noise = self._noise + self._noise_weight * (-e1 * self._prev_e - self._noise)
         self._noise = noise
         if noise > self._noise_threshold:
             self._noise_run += 1
@@ -282,7 +286,7 @@ class PlausibilityMonitor:
                     return self._confirm(PRESSURE, "friction estimate out of range", t)
             else:
                 self._friction_run = 0
-        if p == self._pressure_prev:
+        if p == self._pressure_prev and p > self._pressure_min:
             head = self._supply - p
             flow = inlet * self._inlet * math.sqrt(head if head > 0.0 else 0.0) \
                 - outlet * self._outlet * math.sqrt(p if p > 0.0 else 0.0)

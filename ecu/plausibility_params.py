@@ -36,10 +36,8 @@ class PlausibilityParams(Params):
     relative_allowance: the part of it proportional to ω (–). jump_cycles: samples in a
     row outside the innovation's envelope that confirm a jump.
 
-    noise_threshold: the anti-correlation of successive innovations, relative to ω²
-    (–), above which the wheel speed is noisy (the ideal preset's samples);
-    edge_noise_threshold: the same for the production preset's edge-period samples, whose
-    own timing noise is larger; noise_weight: the exponential average's
+    noise_threshold: the anti-correlation of successive innovations, each scaled by its
+    bound (–), above which the wheel speed is noisy; noise_weight: the exponential average's
     weight of the newest sample (–); noise_cycles: samples in a row above the threshold
     that confirm noise.
 
@@ -53,7 +51,8 @@ class PlausibilityParams(Params):
     model and disturbance terms; friction_cycles: samples in a row outside it that confirm
     the pressure implausible. pressure_frozen_cycles: samples in a row of an unchanged
     pressure that confirm it stuck, if the valves' flow meanwhile says it moved by more than
-    pressure_min_change (Pa). accel_frozen_cycles: samples in a row of an unchanged
+    pressure_min_change (Pa) and the pressure is above pressure_min (Pa: below it the driver
+    may not brake, and no flow reaches the chamber whatever the valves). accel_frozen_cycles: samples in a row of an unchanged
     accelerometer reading that confirm it stuck (a live sensor's noise exceeds its step).
 
     model: the nominal wheel and hydraulics (J, Φ, m, g, k_p, g2, g3, p0).
@@ -69,11 +68,10 @@ class PlausibilityParams(Params):
     speed_allowance: float = 0.5
     relative_allowance: float = 0.01
     jump_cycles: int = 2
-    noise_threshold: float = 1e-5
-    edge_noise_threshold: float = 1e-4
+    noise_threshold: float = 0.01
     noise_weight: float = 0.125
     noise_cycles: int = 5
-    frozen_cycles: int = 30
+    frozen_cycles: int = 45
     frozen_min_change: float = 0.05
     min_wheel_speed: float = 2.0
     edge_margin: float = 0.25
@@ -82,6 +80,7 @@ class PlausibilityParams(Params):
     friction_cycles: int = 20
     pressure_frozen_cycles: int = 20
     pressure_min_change: float = 50e3
+    pressure_min: float = 0.2e6
     accel_frozen_cycles: int = 10
     model: ModelParams = NOMINAL
 
@@ -96,7 +95,6 @@ class PlausibilityParams(Params):
         require_range(p + "relative_allowance", self.relative_allowance, 0.0, 1.0)
         require_int(p + "jump_cycles", self.jump_cycles, 1, 1000)
         require_range(p + "noise_threshold", self.noise_threshold, 0.0, 1.0, low_open=True)
-        require_range(p + "edge_noise_threshold", self.edge_noise_threshold, 0.0, 1.0, low_open=True)
         require_range(p + "noise_weight", self.noise_weight, 0.0, 1.0, low_open=True)
         require_int(p + "noise_cycles", self.noise_cycles, 1, 1000)
         require_int(p + "frozen_cycles", self.frozen_cycles, 2, 10_000)
@@ -108,6 +106,7 @@ class PlausibilityParams(Params):
         require_int(p + "friction_cycles", self.friction_cycles, 1, 10_000)
         require_int(p + "pressure_frozen_cycles", self.pressure_frozen_cycles, 2, 10_000)
         require_range(p + "pressure_min_change", self.pressure_min_change, 0.0, 1e8)
+        require_range(p + "pressure_min", self.pressure_min, 0.0, 1e8)
         require_int(p + "accel_frozen_cycles", self.accel_frozen_cycles, 2, 10_000)
         if not isinstance(self.model, ModelParams):
             raise ConfigError(p + "model", "a ModelParams", self.model)
