@@ -129,3 +129,65 @@ def test_faults_on_a_supervised_bus_and_its_report_through_the_wrapper(pair, cha
     finally:
         faulty.shutdown()
     assert supervised._is_shutdown
+
+
+# -- the tone wheel's edge faults (ProductionSensors) ----------------------------------------
+
+def _edge_run(pair, fault, speed=100.0, teeth=48, steps=400):
+    """A wheel at ``speed`` rad/s: ProductionSensors frames each ms through a FaultyBus with
+    ``fault``; the (count, age) pairs received, one per ms."""
+    import math
+
+    tx, rx = pair
+    clock = Clock()
+    bus = FaultyBus(tx, [fault], clock, codec=CODEC)
+    pitch = 2 * math.pi / teeth
+    out = []
+    for k in range(steps):
+        t = k * 1e-3
+        clock.now = t
+        edges = int(speed * t / pitch)
+        age = round(t - edges * pitch / speed, 6)
+        values = {"wheel_edge_count": edges % 256, "wheel_edge_age": age, "brake_pressure": 3e6,
+                  "longitudinal_acceleration": -3.0}
+        bus.send(CODEC.can_message("ProductionSensors", CODEC.encode("ProductionSensors", values, k % 16)))
+        got = CODEC.decode(CODEC.frame_id("ProductionSensors"), bytes(rx.recv(1.0).data)).values
+        out.append((int(got["wheel_edge_count"]), float(got["wheel_edge_age"])))
+    return out
+
+
+def _edges_in(pairs):
+    return sum((b[0] - a[0]) % 256 for a, b in zip(pairs, pairs[1:]))
+
+
+def test_edge_stop_freezes_the_count_while_the_age_grows(pair):
+    out = _edge_run(pair, Fault("edge_stop", 0.1, 0.2, target="ProductionSensors"))
+    inside = out[101:200]
+    assert len({c for c, _ in inside}) == 1
+    assert all(b[1] > a[1] or b[1] == 0.065535 for a, b in zip(inside, inside[1:]))
+    assert _edges_in(out[:100]) > 0 and _edges_in(out[201:]) > 0
+
+
+def test_edge_rate_adds_the_edges_of_the_faster_wheel(pair):
+    import math
+
+    out = _edge_run(pair, Fault("edge_rate", 0.1, 0.3, target="ProductionSensors", amount=10.0, teeth=48))
+    real = 0.2 * 100.0 / (2 * math.pi / 48)
+    faster = _edges_in(out[100:300])
+    assert faster == pytest.approx(real * 110.0 / 100.0, abs=2)
+
+
+def test_edge_jitter_moves_edge_times_by_about_its_sigma(pair):
+    clean = _edge_run(pair, Fault("edge_jitter", 10.0, 11.0, target="ProductionSensors", amount=0.009))
+    jittered = _edge_run(pair, Fault("edge_jitter", 0.0, 1.0, target="ProductionSensors", amount=0.009))
+    diffs = [abs(a[1] - b[1]) for a, b in zip(clean[10:], jittered[10:]) if a[0] == b[0]]
+    period = 2 * 3.141592653589793 / 48 / 100.0
+    assert [a[0] for a in clean] == [b[0] for b in jittered]
+    assert 0.2 * 0.009 * period < sum(diffs) / len(diffs) < 3 * 0.009 * period
+
+
+def test_an_edge_fault_on_another_frame_is_a_config_error():
+    from abs_common.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="target"):
+        Fault("edge_stop", target="PlantSensors")

@@ -199,3 +199,49 @@ def test_transport_loss_and_a_dead_ecu_are_detected_within_three_cycles():
         assert row["plant_reaction"].startswith("valves de-energised") and row["lost_frames"] > 0
         assert row["unlogged_frames"] == 0
     assert loss["mode"] == "FAILSAFE"
+
+
+# -- the sensor plausibility cases (ecu.plausibility), both presets ------------------------------
+
+_PLAUSIBILITY_CASES = {c.name: c for c in default_cases()}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scenario", ["paper", "paper-production"])
+@pytest.mark.parametrize("name, dtc, limit", [
+    ("stuck_wheel_speed_200ms", "wheel_speed_implausible", 0.05),
+    ("sensor_step_+10rad/s", "wheel_speed_implausible", 0.003),
+    ("sensor_noise_1rad/s", "wheel_speed_implausible", 0.02),
+])
+def test_wheel_speed_faults_are_detected_with_their_dtc_within_target(scenario, name, dtc, limit):
+    row = run_case(scenario, _PLAUSIBILITY_CASES[name])
+    assert row["dtc"] == dtc and row["mode"] == "FAILSAFE"
+    assert row["dtc_time_s"] is not None and row["dtc_time_s"] <= limit + 1e-9
+    assert row["meets_targets"] is not False and row["vehicle_stopped"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scenario, name, dtc", [
+    ("paper-production", "stuck_accelerometer_200ms", "accelerometer_implausible"),
+    ("paper-production", "stuck_pressure_200ms", "pressure_implausible"),
+    ("paper", "pressure_offset_-3MPa", "pressure_implausible"),
+])
+def test_pressure_and_accelerometer_faults_get_their_dtc(scenario, name, dtc):
+    row = run_case(scenario, _PLAUSIBILITY_CASES[name])
+    assert row["dtc"] == dtc and row["mode"] == "FAILSAFE" and row["dtc_time_s"] <= 0.1
+
+
+def test_an_accelerometer_case_is_skipped_on_the_ideal_bus_and_edge_faults_replace_wheel_speed_ones():
+    from abs_hil.faults import case_for
+    from plant_sim.scenario import load_scenario
+
+    _, reason = case_for(_PLAUSIBILITY_CASES["stuck_accelerometer_200ms"], load_scenario("paper"))
+    assert reason is not None and "no accelerometer" in reason
+    production = load_scenario("paper-production")
+    kinds = {name: case_for(_PLAUSIBILITY_CASES[name], production)[0].faults[0]
+             for name in ("stuck_wheel_speed_200ms", "sensor_step_+10rad/s", "sensor_noise_1rad/s")}
+    assert [f.kind for f in kinds.values()] == ["edge_stop", "edge_rate", "edge_jitter"]
+    assert kinds["sensor_step_+10rad/s"].amount == 10.0
+    assert kinds["sensor_noise_1rad/s"].amount == pytest.approx(3 * production.plant.sensors.tooth_pitch_error)
+    assert all(f.target == "ProductionSensors" and f.start == 1.0 + production.plant.brake_onset
+               for f in kinds.values())

@@ -138,3 +138,28 @@ def test_a_stale_hint_is_flagged_once_with_its_dtc():
 def test_bad_supervisor_config_is_refused(bad):
     with pytest.raises(ConfigError):
         SupervisorConfig(**bad)
+
+
+def test_a_plausibility_fault_latches_failsafe_whatever_fresh_frames_follow():
+    sup = make(recovery_frames=3)
+    sensor(sup, 0, 0.0)
+    assert step(sup, 0.0) is Verdict.CONTROL
+    sup.plausibility_fault(Dtc.WHEEL_SPEED_IMPLAUSIBLE)
+    assert sup.mode is AbsMode.FAILSAFE and sup.dtc is Dtc.WHEEL_SPEED_IMPLAUSIBLE
+    for k in range(1, 50):                       # far more than recovery_frames fresh frames
+        sensor(sup, k, k * 1e-3)
+        assert step(sup, k * 1e-3) is Verdict.BASE_BRAKING
+    assert sup.mode is AbsMode.FAILSAFE and sup.latched
+
+
+def test_without_the_latch_the_same_fresh_frames_leave_failsafe():
+    # The contrast: an exception's FAILSAFE is left after recovery_frames fresh frames.
+    sup = make(recovery_frames=3)
+    sensor(sup, 0, 0.0)
+    step(sup, 0.0)
+    sup.exception()
+    verdicts = []
+    for k in range(1, 6):
+        sensor(sup, k, k * 1e-3)
+        verdicts.append(step(sup, k * 1e-3))
+    assert verdicts[-1] is Verdict.CONTROL
