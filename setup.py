@@ -38,7 +38,8 @@ from abs_common.compiled import PURE_ENV, RECORD_NAME, pure_requested  # noqa: E
 COMPILED: dict[str, tuple[str, ...]] = {
     "plant_sim": ("plant_sim/config.py", "plant_sim/history.py", "plant_sim/hydraulics.py", "plant_sim/wheel.py",
                   "plant_sim/model.py"),
-    "ecu": ("ecu/base.py", "ecu/filters.py", "ecu/history.py", "ecu/ndo.py", "ecu/slip_estimator.py", "ecu/core.py"),
+    "ecu": ("ecu/base.py", "ecu/filters.py", "ecu/history.py", "ecu/ndo.py", "ecu/slip_estimator.py",
+            "ecu/plausibility.py", "ecu/core.py"),
 }
 """package → its compiled modules (paths from the repository root), each package one
 group: its modules call each other natively, and ``abs_common.compiled`` runs a group
