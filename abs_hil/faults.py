@@ -27,11 +27,20 @@ campaign instead (:mod:`abs_hil.attacks`), whose rows also count the attacker's
 frames a node acted on (``applied_forged_frames``, in every row).
 
 ``--sensors production`` (or a production scenario): the cases on PlantSensors act on
-ProductionSensors, the sensor frame the plant then sends; the cases that alter a
-PlantSensors signal (stuck, offset, noise, out of range on wheel_speed or vehicle_speed)
-are skipped, each with its reason (no such signal on the production bus; every raw value
-of its fields is in range). After a lead-in (``[brake] onset_s``) every window moves by it,
-so a case acts at the same time after the brake onset.
+ProductionSensors, the sensor frame the plant then sends. The wheel-speed faults are made
+in edge terms (stuck: the edges stop while the wheel turns; a step: the edge stream of a
+wheel that much faster; noise: edge-time jitter of three times the tone wheel's own
+tooth-pitch error), a chamber_pressure fault acts on brake_pressure; the cases that alter
+a PlantSensors signal the production frame lacks (vehicle_speed) or cannot carry out of
+range are skipped, each with its reason, as the accelerometer case is on the ideal bus.
+After a lead-in (``[brake] onset_s``) every window moves by it, so a case acts at the same
+time after the brake onset.
+
+The sensor cases (stuck, step, noise, pressure, accelerometer) are caught by the ECU's
+plausibility checks (``ecu.plausibility``, docs/plausibility.md): ``dtc_time_s`` is the
+time from the fault's onset to the ECU's DTC; their targets are their own detection limits
+(stuck 50 ms, step 3 ms, noise 20 ms; pressure and accelerometer 100 ms), the reaction a
+latched FAILSAFE (base braking, so a lock is allowed).
 """
 
 from __future__ import annotations
