@@ -31,12 +31,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--count", type=int, default=200)
     parser.add_argument("--start", type=int, default=0)
     parser.add_argument("--mode", choices=("hint", "estimate"), default="hint", help="slip-target mode")
+    parser.add_argument("--sensors", choices=("ideal", "production"), default=None,
+                        help="family: run its scenarios with this sensor preset (default: the family's)")
     args = parser.parse_args(argv)
     quantise = bus_quantisers(default_codec())
     runs: list[tuple[str, object, bool]] = []
     if args.what == "family":
         spec = load_family(args.family)
-        runs = [(f"{args.family}[{i}]", draw_scenario(spec, i), True) for i in range(args.start, args.start + args.count)]
+        runs = [(f"{args.family}[{i}]", draw_scenario(spec, i).with_sensors(args.sensors), True)
+                for i in range(args.start, args.start + args.count)]
     else:
         for name in sorted(p.stem for p in Path(shipped.__file__).parent.glob("*.toml")):
             for preset in ("ideal", "production"):
@@ -52,7 +55,8 @@ def main(argv: list[str] | None = None) -> int:
             monitor = core.plausibility
             print(f"{label}: FAULT {core.fault} ({monitor.check if monitor else '?'}) at "
                   f"{monitor.confirmed_at if monitor else float('nan'):.4f} s", flush=True)
-    print(f"{args.what} {args.family if args.what == 'family' else ''} mode {args.mode}: {len(runs)} runs, "
+    print(f"{args.what} {args.family if args.what == 'family' else ''} mode {args.mode} "
+          f"sensors {args.sensors or 'as given'}: {len(runs)} runs, "
           f"{alarms} with a confirmed plausibility fault ({time.perf_counter() - started:.0f} s)", flush=True)
     return 1 if alarms else 0
 
