@@ -230,7 +230,8 @@ def skipped_row(case: Case, reason: str) -> dict[str, Any]:
     nan = math.nan
     return {"name": case.name, "description": case.description, "skipped": reason, "applies": False,
             "detected": None, "detection_time_s": None, "mode": "—", "modes_seen": [], "dtc": "—",
-            "plant_reaction": "—", "detection_limit_s": None, "dtc_time_s": None, "slip_mae": nan, "stop_distance_m": nan,
+            "plant_reaction": "—", "detection_limit_s": None, "dtc_time_s": None, "slip_mae": nan,
+            "stop_distance_m": nan,
             "wheel_lock_s": nan, "longest_lock_s": nan, "vehicle_stopped": None, "lost_frames": 0,
             "unlogged_frames": 0, "forces_base_braking": case.forces_base_braking, "applied_forged_frames": 0,
             "secoc_failures": 0, "meets_targets": None}

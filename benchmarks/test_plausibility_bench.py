@@ -52,7 +52,7 @@ def test_plausibility_update(bench, preset):
             k = next(counter) % N
             if k == 0:
                 monitor.reset()
-            w, a, p, pw, v, mu, acc, di, do = rows[k]
+            w, a, p, pw, _, mu, acc, di, do = rows[k]
             return monitor.update_edges(H, True, w, k * H, 0.2 * PITCH / w, a, p, pw, mu, acc, di, do)
 
     assert bench(one) == 0

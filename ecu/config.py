@@ -23,7 +23,7 @@ from .core import EcuCore
 from .estimation.delay import DELAY_MODELS, NOMINAL_DELAY, default_delay_model, known_delay
 from .estimation.pipeline import ProductionPipeline
 from .plausibility import PlausibilityMonitor
-from .plausibility_params import PlausibilityParams
+from .plausibility_params import DEFAULT_PLAUSIBILITY, PlausibilityParams
 
 TRIGGERS = ("frame", "timer")
 CLOCKS = ("lockstep", "realtime")
@@ -79,7 +79,7 @@ class EcuConfig:
     delay_model: str | None = None
     delay_nominal: float = NOMINAL_DELAY
     plausibility: bool = True
-    plausibility_params: PlausibilityParams = PlausibilityParams()
+    plausibility_params: PlausibilityParams = DEFAULT_PLAUSIBILITY
 
     def __post_init__(self) -> None:
         require_range("dt", self.dt, 1e-4, 0.02)

@@ -36,9 +36,11 @@ noise (wheel speed)
     production preset's edge periods) for ``noise_cycles`` samples.
 stuck (wheel speed)
     The same ω for ``frozen_cycles`` samples, the wheel turning (ω > ``min_wheel_speed``),
-    while the vehicle's speed changed by more than ``frozen_min_change``·Φ: a rolling
-    wheel follows the vehicle, a slipping one moves under (1); it cannot hold a speed to
-    the bit.
+    the vehicle faster than ``frozen_min_speed``, while its speed changed by more than
+    ``frozen_min_change``·Φ: a rolling wheel follows the vehicle. A braked wheel *can* hold
+    its speed within the bus's 0.01 rad/s for a while when its slip rises slowly (the
+    evaluation family has such holds of up to 41 samples above 5 m/s), so the count is
+    set above them and inside the 50 ms target: a thin margin (docs/plausibility.md).
 edges overdue (production preset: the tone wheel)
     From the speed ω_e of the last edge period, the wheel decelerating at most at (1)'s
     lower bound a must turn one more pitch 2π/N (with ``edge_margin``) by
@@ -69,9 +71,9 @@ import math
 
 from abs_common.wire import Dtc
 
-from .plausibility_params import PlausibilityParams
+from .plausibility_params import DEFAULT_PLAUSIBILITY, PlausibilityParams
 
-__all__ = ["PlausibilityMonitor", "PlausibilityParams", "WHEEL_SPEED", "PRESSURE", "ACCELEROMETER"]
+__all__ = ["ACCELEROMETER", "PRESSURE", "WHEEL_SPEED", "PlausibilityMonitor", "PlausibilityParams"]
 
 WHEEL_SPEED = int(Dtc.WHEEL_SPEED_IMPLAUSIBLE)
 PRESSURE = int(Dtc.PRESSURE_IMPLAUSIBLE)
@@ -89,7 +91,7 @@ class PlausibilityMonitor:
     ``fault`` (0 or the Dtc value of the confirmed fault; it stays until ``reset``),
     ``check`` (its name), ``confirmed_at`` (s)."""
 
-    def __init__(self, params: PlausibilityParams = PlausibilityParams(), pitch: float = 0.0) -> None:
+    def __init__(self, params: PlausibilityParams = DEFAULT_PLAUSIBILITY, pitch: float = 0.0) -> None:
         self.params = params
         self.pitch = pitch
         model = params.model
@@ -113,6 +115,7 @@ class PlausibilityMonitor:
         self._noise_cycles = params.noise_cycles
         self._frozen_cycles = params.frozen_cycles
         self._frozen_change = params.frozen_min_change * model.wheel_radius
+        self._frozen_speed = params.frozen_min_speed
         self._min_wheel = params.min_wheel_speed
         self._edge_angle = pitch * (1.0 + params.edge_margin)
         self._edge_cycles = params.edge_cycles
@@ -173,6 +176,7 @@ class PlausibilityMonitor:
         if wheel_speed == self._frozen_w:
             self._frozen_run += 1
             if (self._frozen_run >= self._frozen_cycles and wheel_speed > self._min_wheel
+                    and vehicle_speed > self._frozen_speed
                     and abs(vehicle_speed - self._frozen_v) > self._frozen_change):
                 return self._confirm(WHEEL_SPEED, "wheel speed stuck", t)
         else:

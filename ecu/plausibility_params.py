@@ -43,7 +43,9 @@ class PlausibilityParams(Params):
 
     frozen_cycles: samples in a row of an unchanged wheel speed that confirm it stuck, if
     the vehicle's speed changed meanwhile by more than frozen_min_change (rad/s, over the
-    wheel radius). min_wheel_speed: rad/s, below it the wheel may stand (no stuck verdict).
+    wheel radius) and the vehicle is faster than frozen_min_speed (m/s: a wheel that holds
+    its speed while the car crawls to a stop is common). min_wheel_speed: rad/s, below it
+    the wheel may stand (no stuck verdict).
     edge_margin: the relative slack on the latest time the next tone-wheel edge must come;
     edge_cycles: cycles in a row with the edge overdue that confirm the edges stuck.
 
@@ -52,8 +54,9 @@ class PlausibilityParams(Params):
     the pressure implausible. pressure_frozen_cycles: samples in a row of an unchanged
     pressure that confirm it stuck, if the valves' flow meanwhile says it moved by more than
     pressure_min_change (Pa) and the pressure is above pressure_min (Pa: below it the driver
-    may not brake, and no flow reaches the chamber whatever the valves). accel_frozen_cycles: samples in a row of an unchanged
-    accelerometer reading that confirm it stuck (a live sensor's noise exceeds its step).
+    may not brake, and no flow reaches the chamber whatever the valves).
+    accel_frozen_cycles: samples in a row of an unchanged accelerometer reading that
+    confirm it stuck (a live sensor's noise exceeds its step).
 
     model: the nominal wheel and hydraulics (J, Φ, m, g, k_p, g2, g3, p0).
     """
@@ -73,6 +76,7 @@ class PlausibilityParams(Params):
     noise_cycles: int = 5
     frozen_cycles: int = 45
     frozen_min_change: float = 0.05
+    frozen_min_speed: float = 5.0
     min_wheel_speed: float = 2.0
     edge_margin: float = 0.25
     edge_cycles: int = 3
@@ -99,6 +103,7 @@ class PlausibilityParams(Params):
         require_int(p + "noise_cycles", self.noise_cycles, 1, 1000)
         require_int(p + "frozen_cycles", self.frozen_cycles, 2, 10_000)
         require_range(p + "frozen_min_change", self.frozen_min_change, 0.0, 100.0)
+        require_range(p + "frozen_min_speed", self.frozen_min_speed, 0.0, 100.0)
         require_range(p + "min_wheel_speed", self.min_wheel_speed, 0.0, 100.0)
         require_range(p + "edge_margin", self.edge_margin, 0.0, 10.0)
         require_int(p + "edge_cycles", self.edge_cycles, 1, 1000)
@@ -110,3 +115,7 @@ class PlausibilityParams(Params):
         require_int(p + "accel_frozen_cycles", self.accel_frozen_cycles, 2, 10_000)
         if not isinstance(self.model, ModelParams):
             raise ConfigError(p + "model", "a ModelParams", self.model)
+
+
+DEFAULT_PLAUSIBILITY = PlausibilityParams()
+"""The shipped bounds and counts."""

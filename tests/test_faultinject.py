@@ -5,6 +5,7 @@ it sends (the faults themselves and the campaign are in test_faults.py)."""
 from __future__ import annotations
 
 import gc
+import itertools
 import time
 import uuid
 
@@ -157,14 +158,14 @@ def _edge_run(pair, fault, speed=100.0, teeth=48, steps=400):
 
 
 def _edges_in(pairs):
-    return sum((b[0] - a[0]) % 256 for a, b in zip(pairs, pairs[1:]))
+    return sum((b[0] - a[0]) % 256 for a, b in itertools.pairwise(pairs))
 
 
 def test_edge_stop_freezes_the_count_while_the_age_grows(pair):
     out = _edge_run(pair, Fault("edge_stop", 0.1, 0.2, target="ProductionSensors"))
     inside = out[101:200]
     assert len({c for c, _ in inside}) == 1
-    assert all(b[1] > a[1] or b[1] == 0.065535 for a, b in zip(inside, inside[1:]))
+    assert all(b[1] > a[1] or b[1] == 0.065535 for a, b in itertools.pairwise(inside))
     assert _edges_in(out[:100]) > 0 and _edges_in(out[201:]) > 0
 
 
@@ -180,7 +181,7 @@ def test_edge_rate_adds_the_edges_of_the_faster_wheel(pair):
 def test_edge_jitter_moves_edge_times_by_about_its_sigma(pair):
     clean = _edge_run(pair, Fault("edge_jitter", 10.0, 11.0, target="ProductionSensors", amount=0.009))
     jittered = _edge_run(pair, Fault("edge_jitter", 0.0, 1.0, target="ProductionSensors", amount=0.009))
-    diffs = [abs(a[1] - b[1]) for a, b in zip(clean[10:], jittered[10:]) if a[0] == b[0]]
+    diffs = [abs(a[1] - b[1]) for a, b in zip(clean[10:], jittered[10:], strict=True) if a[0] == b[0]]
     period = 2 * 3.141592653589793 / 48 / 100.0
     assert [a[0] for a in clean] == [b[0] for b in jittered]
     assert 0.2 * 0.009 * period < sum(diffs) / len(diffs) < 3 * 0.009 * period

@@ -101,6 +101,14 @@ def test_a_stuck_wheel_speed_is_confirmed_after_frozen_cycles_samples():
     assert monitor.fault == WHEEL_SPEED and monitor.check == "wheel speed stuck"
 
 
+def test_a_held_wheel_speed_at_a_crawl_is_no_verdict():
+    # The same frozen wheel below frozen_min_speed (the car crawling to a stop).
+    monitor = PlausibilityMonitor()
+    for k in range(1000):
+        w = 10.0 if k >= 500 else 12.0 - 0.004 * k
+        assert monitor.update(H, w, 0.0, 1e6 + 1e3 * (k % 7), 1e6, 4.0 - 0.001 * k, 0.3, 0.0, 0.0) == 0
+
+
 def test_a_wheel_that_holds_its_speed_while_the_vehicle_does_too_is_plausible():
     monitor = PlausibilityMonitor()
     for _ in range(1000):
@@ -202,7 +210,7 @@ def test_the_dtcs_are_the_dbcs():
 
 @pytest.mark.parametrize("key, value", [("jump_rate", -1.0), ("noise_cycles", 0), ("friction_max", 9.0)])
 def test_a_bad_parameter_is_one_config_error_naming_it(key, value):
-    with pytest.raises(ConfigError, match=f"plausibility.{key}"):
+    with pytest.raises(ConfigError, match=rf"plausibility\.{key}"):
         PARAMS.with_values({key: value})
 
 
@@ -211,7 +219,7 @@ def test_config_switches_and_validates_the_checks():
     assert build_core(ecu_config({"plausibility": False})).plausibility is None
     with pytest.raises(ConfigError, match="plausibility"):
         ecu_config({"plausibility": "yes"})
-    with pytest.raises(ConfigError, match="plausibility.jump_rate"):
+    with pytest.raises(ConfigError, match=r"plausibility\.jump_rate"):
         ecu_config({"plausibility_params": {"jump_rate": 0.0}})
     core = build_core(ecu_config({"plausibility_params": {"jump_cycles": 4}}))
     assert core.plausibility is not None and core.plausibility.params.jump_cycles == 4
