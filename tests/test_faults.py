@@ -217,7 +217,9 @@ def test_wheel_speed_faults_are_detected_with_their_dtc_within_target(scenario, 
     row = run_case(scenario, _PLAUSIBILITY_CASES[name])
     assert row["dtc"] == dtc and row["mode"] == "FAILSAFE"
     assert row["dtc_time_s"] is not None and row["dtc_time_s"] <= limit + 1e-9
-    assert row["meets_targets"] is not False and row["vehicle_stopped"]
+    from abs_hil.faults import _meets_targets
+
+    assert _meets_targets(row) and row["vehicle_stopped"]
 
 
 @pytest.mark.slow
