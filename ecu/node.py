@@ -284,7 +284,8 @@ class EcuNode:
                 self._samples = 0
                 if out.mode is AbsMode.FAILSAFE:
                     # A confirmed plausibility fault (ecu.plausibility): latched until a restart.
-                    sup.plausibility_fault(Dtc(self.core.fault))
+                    monitor = self.core.plausibility
+                    sup.plausibility_fault(Dtc(self.core.fault), monitor.check if monitor is not None else "")
                     command = BASE_BRAKING
                 elif out.mode is AbsMode.PASSIVE:
                     command = out

@@ -48,8 +48,10 @@ edges overdue (production preset: the tone wheel)
     An edge older than that for ``edge_cycles`` cycles: the edges stopped while the wheel turns.
 friction range (pressure)
     μ̂ = (J·ω̇_f + k_p·p_w)/(F_z·Φ) must lie in [−δ, (1 + m)·μ_max + δ], δ = ``friction_margin``
-    + m·k_p·p_w/(F_z·Φ) + d̄·J/(F_z·Φ), for ``friction_cycles`` samples in a row, after the
-    observer's filter has settled (64 samples): a pressure offset moves μ̂ by k_p·Δp/(F_z·Φ).
+    + m·k_p·p_w/(F_z·Φ) + d̄·J/(F_z·Φ), for ``friction_cycles`` samples in a row, while the
+    wheel turns (ω > ``min_wheel_speed``) and has turned for 64 samples (the observer's
+    filter settled): a pressure offset moves μ̂ by k_p·Δp/(F_z·Φ). A locked wheel is
+    excluded: the brake then holds it with less than k_p·p_w, the balance does not apply.
     Either sensor can cause it; the wheel's own checks fire first on a wheel fault, so it
     is the pressure's DTC.
 stuck (pressure)
@@ -57,7 +59,9 @@ stuck (pressure)
     (x2' = D1·g2·sqrt(p0 − x2) − D2·g3·sqrt(x2) + d2, |d2| ≤ ``pressure_disturbance``·g2·
     sqrt(p0 − 4 MPa), with the command that acted on each sample) says it moved by more
     than ``pressure_min_change``, the pressure above ``pressure_min`` (below it the driver may
-    not brake: no flow reaches the chamber whatever the valves).
+    not brake: no flow reaches the chamber whatever the valves) and below
+    ``pressure_ceiling``·p0 (a plant that de-energised its valves sits near p0 and applies
+    the ECU's commands only once it takes them again).
 stuck (accelerometer, production preset)
     The same reading for ``accel_frozen_cycles`` samples: a live accelerometer's noise is
     larger than its 1 mm/s² step.
@@ -111,6 +115,7 @@ class PlausibilityMonitor:
         self._jump_cycles = params.jump_cycles
         self._noise_threshold = params.noise_threshold
         self._pressure_min = params.pressure_min
+        self._pressure_max = params.pressure_ceiling * model.supply_pressure
         self._noise_weight = params.noise_weight
         self._noise_cycles = params.noise_cycles
         self._frozen_cycles = params.frozen_cycles
@@ -148,6 +153,7 @@ class PlausibilityMonitor:
         self._frozen_run = 0
         self._edge_run = 0
         self._friction_run = 0
+        self._rolling = 0                # samples in a row with the wheel turning (not locked)
         self._pressure_prev = math.nan
         self._pressure_run = 0
         self._pressure_moved = 0.0
@@ -183,6 +189,7 @@ class PlausibilityMonitor:
             self._frozen_w = wheel_speed
             self._frozen_v = vehicle_speed
             self._frozen_run = 0
+        self._rolling = self._rolling + 1 if wheel_speed > self._min_wheel else 0
         return self._pressure(h, t, pressure, wheel_cylinder_pressure, friction, inlet_duty, outlet_duty)
 
     def update_edges(self, h: float, new_edge: bool, edge_speed: float, edge_time: float, edge_age: float,
@@ -226,6 +233,8 @@ class PlausibilityMonitor:
         else:
             self._accel_prev = acceleration
             self._accel_run = 0
+        turning = self._prev_w > self._min_wheel and edge_age * self._min_wheel < self.pitch
+        self._rolling = self._rolling + 1 if turning else 0
         return self._pressure(h, t, pressure, wheel_cylinder_pressure, friction, inlet_duty, outlet_duty)
 
     # -- pieces -------------------------------------------------------------------------------
@@ -282,7 +291,7 @@ class PlausibilityMonitor:
             self._p_max_before = self._p_max_now
             self._p_max_now = p
             self._bucket_left = _BUCKET
-        if self.samples > _WARMUP:
+        if self._rolling > _WARMUP:
             slack = self._friction_slack + self._model_margin * self._friction_scale * (p_w if p_w > 0.0 else 0.0)
             if friction < -slack or friction > self._friction_high + slack:
                 self._friction_run += 1
@@ -290,7 +299,7 @@ class PlausibilityMonitor:
                     return self._confirm(PRESSURE, "friction estimate out of range", t)
             else:
                 self._friction_run = 0
-        if p == self._pressure_prev and p > self._pressure_min:
+        if p == self._pressure_prev and self._pressure_min < p < self._pressure_max:
             head = self._supply - p
             flow = inlet * self._inlet * math.sqrt(head if head > 0.0 else 0.0) \
                 - outlet * self._outlet * math.sqrt(p if p > 0.0 else 0.0)

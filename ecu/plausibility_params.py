@@ -54,7 +54,9 @@ class PlausibilityParams(Params):
     the pressure implausible. pressure_frozen_cycles: samples in a row of an unchanged
     pressure that confirm it stuck, if the valves' flow meanwhile says it moved by more than
     pressure_min_change (Pa) and the pressure is above pressure_min (Pa: below it the driver
-    may not brake, and no flow reaches the chamber whatever the valves).
+    may not brake, and no flow reaches the chamber whatever the valves) and below
+    pressure_ceiling·p0 (near the supply pressure sits a plant whose valves were
+    de-energised, which ignores the ECU's commands until it takes them again).
     accel_frozen_cycles: samples in a row of an unchanged accelerometer reading that
     confirm it stuck (a live sensor's noise exceeds its step).
 
@@ -85,6 +87,7 @@ class PlausibilityParams(Params):
     pressure_frozen_cycles: int = 20
     pressure_min_change: float = 50e3
     pressure_min: float = 0.2e6
+    pressure_ceiling: float = 0.9
     accel_frozen_cycles: int = 10
     model: ModelParams = NOMINAL
 
@@ -112,6 +115,7 @@ class PlausibilityParams(Params):
         require_int(p + "pressure_frozen_cycles", self.pressure_frozen_cycles, 2, 10_000)
         require_range(p + "pressure_min_change", self.pressure_min_change, 0.0, 1e8)
         require_range(p + "pressure_min", self.pressure_min, 0.0, 1e8)
+        require_range(p + "pressure_ceiling", self.pressure_ceiling, 0.0, 1.0)
         require_int(p + "accel_frozen_cycles", self.accel_frozen_cycles, 2, 10_000)
         if not isinstance(self.model, ModelParams):
             raise ConfigError(p + "model", "a ModelParams", self.model)

@@ -174,11 +174,13 @@ class Supervisor:
         self.mode = AbsMode.FAILSAFE
         self.valid_run = 0
 
-    def plausibility_fault(self, dtc: Dtc) -> None:
-        """A sensor plausibility fault confirmed by the core (``ecu.plausibility``): FAILSAFE,
-        its DTC, latched until the ECU restarts (a new ``Supervisor``)."""
+    def plausibility_fault(self, dtc: Dtc, check: str = "") -> None:
+        """A sensor plausibility fault confirmed by the core (``ecu.plausibility``; ``check``: the
+        confirming check's name): FAILSAFE, its DTC, latched until the ECU restarts (a new
+        ``Supervisor``)."""
         if not self.latched:
-            log.error("sensor implausible (%s): FAILSAFE (base braking) until the ECU restarts", dtc.name.lower())
+            log.error("sensor implausible (%s%s): FAILSAFE (base braking) until the ECU restarts",
+                      dtc.name.lower(), f": {check}" if check else "")
         self.latched = True
         self.dtc = dtc
         self.mode = AbsMode.FAILSAFE

@@ -330,7 +330,9 @@ def test_status_frames_follow_the_dbc_cycle_time_at_any_step(channel):
 def test_lockstep_repeats_are_answered_but_do_not_advance_the_status_cycle(channel):
     clock = Clock()
     peer = vbus(channel)
-    ecu = EcuNode(vbus(channel), EcuConfig(clock="lockstep"), clock=clock)
+    # The same synthetic reading every frame: a frozen sensor the plausibility checks would
+    # (rightly) reject; this test is about the repeats' answers.
+    ecu = EcuNode(vbus(channel), EcuConfig(clock="lockstep", plausibility=False), clock=clock)
     try:
         from abs_common.frames import SlipTargetHint
 
@@ -364,7 +366,8 @@ class Slow(WrappedNdo):
 @pytest.mark.parametrize("trigger", ["frame", "timer"])
 def test_overruns_set_the_overrun_flag_and_dtc_and_count_on_the_status_frame(channel, trigger):
     peer = vbus(channel)
-    ecu = EcuNode(vbus(channel), EcuConfig(trigger=trigger, failsafe_after=1.0), controller=Slow())
+    ecu = EcuNode(vbus(channel), EcuConfig(trigger=trigger, failsafe_after=1.0, plausibility=False),   # a frozen reading
+                  controller=Slow())
     stop = threading.Event()
     thread = threading.Thread(target=ecu.run, args=(stop,), daemon=True)
     thread.start()
