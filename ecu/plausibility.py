@@ -14,11 +14,12 @@ with 0 ≤ μ ≤ μ_max and the nominal J, k_p, F_z known to a relative ``model
 
     −(1 + m)·k_p·p_hi/J − d̄  ≤  ω'  ≤  (1 + m)·μ_max·F_z·Φ/J + d̄          (1)
 
-p_hi the largest measured pressure over the last 64–128 samples (longer than any delay T).
+p_hi the largest measured pressure over the last 128–256 samples (longer than any delay T
+plus the oldest edge age the production frame carries).
 Checks, each confirmed by a count of samples in a row (``PlausibilityParams``):
 
 jump (wheel speed)
-    The innovation e = ω − (ω_a + ω̇_a·(t − t_a)) of a sample against the prediction from
+    The innovation e = ω − max(ω_a + ω̇_a·(t − t_a), 0) of a sample against the prediction from
     the anchor a (the last plausible sample, its friction estimate's ω̇_f) must stay within
     ``jump_rate``·(t − t_a) + the measurement's allowance. ω' − ω̇_f = (F_z·Φ·(μ − μ̂) −
     k_p·(p_w − p̂_w))/J + d1 − d̂1 is bounded by (1)'s width in the worst case; the friction
@@ -83,8 +84,9 @@ WHEEL_SPEED = int(Dtc.WHEEL_SPEED_IMPLAUSIBLE)
 PRESSURE = int(Dtc.PRESSURE_IMPLAUSIBLE)
 ACCELEROMETER = int(Dtc.ACCELEROMETER_IMPLAUSIBLE)
 
-_BUCKET = 64
-"""Samples in each half of the pressure maximum's window (64 ms at 1 ms: longer than any delay)."""
+_BUCKET = 128
+"""Samples in each half of the pressure maximum's window (128 ms at 1 ms: longer than any
+delay plus the longest edge age the frame carries, 65.5 ms)."""
 _WARMUP = 64
 """Samples before the friction range is judged (the observer's filter settles in 4τ = 32 ms)."""
 
@@ -152,6 +154,7 @@ class PlausibilityMonitor:
         self._frozen_v = 0.0
         self._frozen_run = 0
         self._edge_run = 0
+        self._edge_speed = 0.0           # the period speed the newest edge gave (0: below the low-speed limit)
         self._friction_run = 0
         self._rolling = 0                # samples in a row with the wheel turning (not locked)
         self._pressure_prev = math.nan
@@ -205,13 +208,16 @@ class PlausibilityMonitor:
         t = self.time + h
         self.time = t
         self.samples += 1
-        if new_edge and edge_speed > 0.0:
-            self._wheel_sample(edge_time, edge_speed, wheel_acceleration)
-            if self.fault:
-                return self.fault
-        # edges overdue: the wheel, slowing at most at (1)'s bound, must have turned a pitch.
-        w = self._prev_w
-        if self._edge_angle > 0.0 and w > self._min_wheel and self._has_anchor:
+        if new_edge:
+            self._edge_speed = edge_speed
+            if edge_speed > 0.0:
+                self._wheel_sample(edge_time, edge_speed, wheel_acceleration)
+                if self.fault:
+                    return self.fault
+        # edges overdue: the wheel, slowing at most at (1)'s bound from the speed its newest
+        # edge gave, must have turned a pitch.
+        w = self._edge_speed
+        if self._edge_angle > 0.0 and w > self._min_wheel:
             decel = self._brake * self._p_max() + self._d_bar
             w0 = w - 0.5 * decel * self.pitch / w          # the period's mean is half a pitch old
             reach = w0 * w0 - 2.0 * decel * self._edge_angle
@@ -233,7 +239,7 @@ class PlausibilityMonitor:
         else:
             self._accel_prev = acceleration
             self._accel_run = 0
-        turning = self._prev_w > self._min_wheel and edge_age * self._min_wheel < self.pitch
+        turning = self._edge_speed > self._min_wheel and edge_age * self._min_wheel < self.pitch
         self._rolling = self._rolling + 1 if turning else 0
         return self._pressure(h, t, pressure, wheel_cylinder_pressure, friction, inlet_duty, outlet_duty)
 
@@ -249,7 +255,8 @@ class PlausibilityMonitor:
             return
         allowance = self._allowance + self._relative * w
         span = t - self._anchor_t
-        e = w - self._anchor_w - self._anchor_a * span
+        predicted = self._anchor_w + self._anchor_a * span
+        e = w - (predicted if predicted > 0.0 else 0.0)          # a wheel does not turn backwards
         if abs(e) > self._jump_rate * span + allowance:
             self._jump_out += 1
             if self._jump_out >= self._jump_cycles:
@@ -261,7 +268,8 @@ class PlausibilityMonitor:
             self._anchor_w = w
             self._anchor_a = a
         step = t - self._prev_t
-        e1 = (w - self._prev_w - self._prev_a * step) / (self._jump_rate * step + allowance)
+        predicted = self._prev_w + self._prev_a * step
+        e1 = (w - (predicted if predicted > 0.0 else 0.0)) / (self._jump_rate * step + allowance)
         noise = self._noise + self._noise_weight * (-e1 * self._prev_e - self._noise)
         self._noise = noise
         if noise > self._noise_threshold:
