@@ -137,6 +137,37 @@ def test_a_friction_estimate_out_of_range_is_confirmed_after_friction_cycles():
                else mu) is None
 
 
+def test_a_locked_wheel_with_high_pressure_is_no_friction_verdict():
+    # ω = 0, p_w = 10 MPa: μ̂ = k_p·p_w/(F_z·Φ) ≈ 2.5, but the brake holds a locked wheel
+    # with less than k_p·p_w: no balance, no verdict.
+    monitor = PlausibilityMonitor()
+    for k in range(500):
+        assert monitor.update(H, 0.0, 0.0, 10e6 + 1e3 * (k % 5), 10e6, 20.0 - 0.009 * k, 2.5, 1.0, 0.0) == 0
+
+
+def test_a_pressure_held_near_the_supply_is_no_stuck_verdict():
+    # A de-energised plant (inlet open) sits near p0 whatever the ECU commands.
+    monitor = PlausibilityMonitor()
+    assert run(monitor, 1000, pressure=lambda k, p: 14.9e6 if k >= 500 else p, duties=(0.0, 1.0)) is None
+    monitor = PlausibilityMonitor()
+    assert run(monitor, 1000, pressure=lambda k, p: 5e6 if k >= 500 else p, duties=(0.0, 1.0)) is not None
+
+
+def test_a_wheel_that_locks_and_spins_up_after_a_long_gap_is_no_jump():
+    # The last sample before the gap decelerates at 4000 rad/s²; 100 ms later the wheel spins
+    # up at 12 rad/s: the prediction is a standing wheel, not −370 rad/s.
+    monitor = PlausibilityMonitor()
+    t = 0.0
+    w = 60.0
+    for _ in range(10):
+        t += 1e-3
+        w -= 4.0
+        monitor._wheel_sample(t, w, -4000.0)
+    monitor._wheel_sample(t + 0.1, 12.0, 150.0)
+    monitor._wheel_sample(t + 0.11, 18.0, 600.0)
+    assert monitor.fault == 0
+
+
 # -- the production preset: edges ------------------------------------------------------------
 
 PITCH = 2.0 * math.pi / 48
