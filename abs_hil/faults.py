@@ -459,6 +459,10 @@ def run_case(scenario_name: str, case: Case | None, *, dt: float = 1e-3, control
         "detection_limit_s": case.detection_limit if case and case.detection_limit is not None
         else 3 * _cycle_of(case),
         "dtc_time_s": (dtc_at - first_event) if dtc_at is not None and first_event is not None else None,
+        "plausibility_check": next((n.core.plausibility.check for n in ecus if n.core.plausibility is not None
+                                    and n.core.plausibility.check), ""),
+        "plausibility_at_s": next((n.core.plausibility.confirmed_at for n in ecus if n.core.plausibility is not None
+                                   and n.core.plausibility.check), None),
         "slip_mae": metrics.slip_mae,
         "stop_distance_m": metrics.stop_distance_m,
         "wheel_lock_s": metrics.wheel_lock_s,

@@ -49,6 +49,11 @@ from .slip_estimator import SLIP_TARGET_MODES, SlipTargetEstimator
 PASSIVE_COMMAND = ValveCommand(1.0, 0.0, AbsMode.PASSIVE)
 """Below the stop speed the ABS hands back to base braking."""
 
+RESYNC_SAMPLES = 3
+"""More fresh-sample periods than this since the last step (the sensor timeout's 3 cycles):
+the supervisor held the pressure or braked on its own meanwhile, so the plausibility checks
+start their evidence afresh (``PlausibilityMonitor.resync``)."""
+
 FAILSAFE_COMMAND = BASE_BRAKING
 """A confirmed sensor fault: ABS off, base braking (inlet open, outlet closed), mode FAILSAFE."""
 
@@ -166,8 +171,11 @@ class EcuCore:
             else:
                 target, code = self._target(reading, dt, hint_fresh)
                 monitor = self.plausibility
-                if monitor is not None and samples > 0 and self._check_ideal(monitor, reading, dt * samples):
-                    return FAILSAFE_COMMAND
+                if monitor is not None and samples > 0:
+                    if samples > RESYNC_SAMPLES:
+                        monitor.resync()
+                    if self._check_ideal(monitor, reading, dt * samples):
+                        return FAILSAFE_COMMAND
                 out = self._control(reading, target, code, dt)
         self._inlet = out.inlet_duty
         self._outlet = out.outlet_duty
@@ -247,6 +255,8 @@ class EcuCore:
             pipeline.friction(observer.friction, observer.wheel_cylinder_pressure)
             monitor = self.plausibility
             if monitor is not None and samples > 0:
+                if samples > RESYNC_SAMPLES:
+                    monitor.resync()
                 edges = pipeline.edges
                 fault = monitor.update_edges(dt * samples, edges.new_edge, edges.wheel_speed, edges.mid,
                                              reading.wheel_edge_age, observer.wheel_acceleration,

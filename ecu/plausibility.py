@@ -32,9 +32,10 @@ noise (wheel speed)
     White measurement noise n makes successive one-step innovations anti-correlated
     (e_k = n_k − n_(k−1) + …, so E[e_k·e_(k−1)] = −σ²) where a wheel's own dynamics make
     them of one sign for many steps. Each innovation is scaled by its bound (``jump_rate``·Δt
-    + the allowance, Δt the time since the previous sample), and the exponential average of
-    −ẽ_k·ẽ_(k−1) (weight ``noise_weight``) above ``noise_threshold`` (``edge_noise_threshold`` on the
-    production preset's edge periods) for ``noise_cycles`` samples.
+    + the allowance, Δt the time since the previous sample; clipped to ±1, so that one outlier
+    weighs as one), and the exponential average of
+    −ẽ_k·ẽ_(k−1) (weight ``noise_weight``) above ``noise_threshold`` (``edge_noise_threshold``
+    on the production preset's edge periods) for ``noise_cycles`` samples.
 stuck (wheel speed)
     The same ω for ``frozen_cycles`` samples, the wheel turning (ω > ``min_wheel_speed``),
     the vehicle faster than ``frozen_min_speed``, while its speed changed by more than
@@ -105,6 +106,7 @@ class PlausibilityMonitor:
         inertia = model.wheel_inertia
         grip = model.normal_force * model.wheel_radius           # F_z·Φ, N·m per unit μ
         self._brake = (1.0 + m) * model.brake_gain / inertia    # (1 + m)·k_p/J, rad/s² per Pa
+        self._accel_high = (1.0 + m) * params.friction_max * grip / inertia + params.disturbance_bound
         self._friction_scale = model.brake_gain / grip           # k_p/(F_z·Φ), per Pa
         self._friction_high = (1.0 + m) * params.friction_max
         self._friction_slack = params.friction_margin + params.disturbance_bound * inertia / grip
@@ -115,7 +117,7 @@ class PlausibilityMonitor:
         self._allowance = params.speed_allowance
         self._relative = params.relative_allowance
         self._jump_cycles = params.jump_cycles
-        self._noise_threshold = params.noise_threshold
+        self._noise_threshold = params.edge_noise_threshold if pitch > 0.0 else params.noise_threshold
         self._pressure_min = params.pressure_min
         self._pressure_max = params.pressure_ceiling * model.supply_pressure
         self._noise_weight = params.noise_weight
@@ -143,8 +145,18 @@ class PlausibilityMonitor:
         self.confirmed_at = math.nan
         self.time = 0.0
         self.samples = 0
+        self._p_max_now = 0.0            # the pressure maximum's two buckets
+        self._p_max_before = 0.0
+        self._bucket_left = _BUCKET
+        self.resync()
+
+    def resync(self) -> None:
+        """Start the evidence afresh (not a latched fault): after a gap in which the ECU's
+        commands were not in force (the supervisor held the pressure or braked on its own),
+        the checks' history of samples and commands says nothing about the next one."""
         # The wheel-speed samples: the anchor (last plausible) and the previous one.
         self._has_anchor = False
+        self._anchor_confirmed = False   # a sample inside its envelope has followed the anchor
         self._anchor_t = self._anchor_w = self._anchor_a = 0.0
         self._prev_t = self._prev_w = self._prev_a = self._prev_e = 0.0
         self._jump_out = 0
@@ -162,9 +174,6 @@ class PlausibilityMonitor:
         self._pressure_moved = 0.0
         self._accel_prev = math.nan
         self._accel_run = 0
-        self._p_max_now = 0.0            # the pressure maximum's two buckets
-        self._p_max_before = 0.0
-        self._bucket_left = _BUCKET
 
     # -- the entry points ------------------------------------------------------------------
     def update(self, h: float, wheel_speed: float, wheel_acceleration: float, pressure: float,
@@ -245,7 +254,14 @@ class PlausibilityMonitor:
 
     # -- pieces -------------------------------------------------------------------------------
     def _wheel_sample(self, t: float, w: float, a: float) -> None:
-        """jump and noise on one wheel-speed sample (t, ω, ω̇_f)."""
+        """jump and noise on one wheel-speed sample (t, ω, ω̇_f); ω̇_f is held within (1) (an
+        outlier the filter took in must not carry the predictions past what a wheel can do)."""
+        if a > self._accel_high:
+            a = self._accel_high
+        else:
+            low = -self._brake * self._p_max() - self._d_bar
+            if a < low:
+                a = low
         if not self._has_anchor:
             self._has_anchor = True
             self._anchor_t = self._prev_t = t
@@ -257,12 +273,15 @@ class PlausibilityMonitor:
         span = t - self._anchor_t
         predicted = self._anchor_w + self._anchor_a * span
         e = w - (predicted if predicted > 0.0 else 0.0)          # a wheel does not turn backwards
-        if abs(e) > self._jump_rate * span + allowance:
+        if abs(e) > self._jump_rate * span + allowance and self._anchor_confirmed:
             self._jump_out += 1
             if self._jump_out >= self._jump_cycles:
                 self._confirm(WHEEL_SPEED, "wheel speed jump", t)
                 return
         else:
+            # Inside (or the anchor itself unconfirmed, the first sample after a start or a
+            # resync, which may be the odd one): this sample is the anchor.
+            self._anchor_confirmed = abs(e) <= self._jump_rate * span + allowance
             self._jump_out = 0
             self._anchor_t = t
             self._anchor_w = w
@@ -270,6 +289,10 @@ class PlausibilityMonitor:
         step = t - self._prev_t
         predicted = self._prev_w + self._prev_a * step
         e1 = (w - (predicted if predicted > 0.0 else 0.0)) / (self._jump_rate * step + allowance)
+        if e1 > 1.0:                     # beyond its bound: the jump check's, one outlier counts once
+            e1 = 1.0
+        elif e1 < -1.0:
+            e1 = -1.0
         noise = self._noise + self._noise_weight * (-e1 * self._prev_e - self._noise)
         self._noise = noise
         if noise > self._noise_threshold:

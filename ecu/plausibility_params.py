@@ -37,7 +37,10 @@ class PlausibilityParams(Params):
     row outside the innovation's envelope that confirm a jump.
 
     noise_threshold: the anti-correlation of successive innovations, each scaled by its
-    bound (–), above which the wheel speed is noisy; noise_weight: the exponential average's
+    bound (–), above which the wheel speed is noisy; edge_noise_threshold: the same for
+    the production preset's edge periods, which carry the tone wheel's own pitch errors
+    (exposed at twice their size when a lost count misaligns the learned tooth table);
+    noise_weight: the exponential average's
     weight of the newest sample (–); noise_cycles: samples in a row above the threshold
     that confirm noise.
 
@@ -74,6 +77,7 @@ class PlausibilityParams(Params):
     relative_allowance: float = 0.01
     jump_cycles: int = 2
     noise_threshold: float = 0.01
+    edge_noise_threshold: float = 0.03
     noise_weight: float = 0.125
     noise_cycles: int = 5
     frozen_cycles: int = 45
@@ -102,6 +106,7 @@ class PlausibilityParams(Params):
         require_range(p + "relative_allowance", self.relative_allowance, 0.0, 1.0)
         require_int(p + "jump_cycles", self.jump_cycles, 1, 1000)
         require_range(p + "noise_threshold", self.noise_threshold, 0.0, 1.0, low_open=True)
+        require_range(p + "edge_noise_threshold", self.edge_noise_threshold, 0.0, 1.0, low_open=True)
         require_range(p + "noise_weight", self.noise_weight, 0.0, 1.0, low_open=True)
         require_int(p + "noise_cycles", self.noise_cycles, 1, 1000)
         require_int(p + "frozen_cycles", self.frozen_cycles, 2, 10_000)

@@ -157,6 +157,7 @@ def test_a_wheel_that_locks_and_spins_up_after_a_long_gap_is_no_jump():
     # The last sample before the gap decelerates at 4000 rad/s²; 100 ms later the wheel spins
     # up at 12 rad/s: the prediction is a standing wheel, not −370 rad/s.
     monitor = PlausibilityMonitor()
+    monitor._p_max_now = 12e6            # the brake pressure that allows the deceleration
     t = 0.0
     w = 60.0
     for _ in range(10):
