@@ -285,3 +285,17 @@ def test_a_repeated_reading_is_not_a_sample():
 def test_plausibility_needs_the_estimator():
     with pytest.raises(ConfigError, match="plausibility"):
         EcuCore(make_controller("ndo"), None, plausibility=PlausibilityMonitor())
+
+
+def test_after_a_gap_the_supervisor_bridged_the_checks_start_afresh():
+    # 10 sample periods without a step (a hold, then base braking: the wheel slowed by
+    # 40 rad/s meanwhile): a resync, no jump; the same change within one period is one.
+    def stop(gap: int) -> int:
+        core = build_core(ecu_config({}))
+        for k in range(100):
+            core.step(SensorReading(100.0 - 0.03 * k, 3e6 + 1e3 * k, 33.0 - 0.01 * k), H)
+        for k in range(5):
+            core.step(SensorReading(57.0 - 0.03 * k, 3e6, 32.0 - 0.01 * k), H, samples=gap if k == 0 else 1)
+        return core.fault
+    assert stop(10) == 0
+    assert stop(1) == Dtc.WHEEL_SPEED_IMPLAUSIBLE
