@@ -409,9 +409,12 @@ def test_the_fault_cases_move_to_the_production_frame_and_the_onset_or_are_skipp
     moved, _ = case_for(cases["transport_loss_500ms"], production)
     assert "PlantSensors" not in {f.target for f in moved.faults} and \
         "ProductionSensors" in {f.target for f in moved.faults}
-    for name in ("stuck_wheel_speed_200ms", "sensor_step_+10rad/s", "sensor_noise_1rad/s", "out_of_range_50ms"):
-        _, reason = case_for(cases[name], production)
-        assert reason is not None and "PlantSensors." in reason, name
+    _, reason = case_for(cases["out_of_range_50ms"], production)
+    assert reason is not None and "PlantSensors." in reason
+    for name, kind in (("stuck_wheel_speed_200ms", "edge_stop"), ("sensor_step_+10rad/s", "edge_rate"),
+                       ("sensor_noise_1rad/s", "edge_jitter")):      # in edge terms (issue 17)
+        moved, reason = case_for(cases[name], production)
+        assert reason is None and moved.faults[0].kind == kind and moved.faults[0].target == "ProductionSensors"
 
 
 def test_a_restarted_ecu_during_a_stop_sees_the_brake_on():
