@@ -346,7 +346,7 @@ class InjectorNode:
         self.stats = InjectionStats()
         self._rng = {id(f): random.Random(f.seed) for f in self.faults}
         known = set(self.codec.frame_ids.values())
-        self._unknown = [i for i in range(0x000, 0x7FF) if i not in known]
+        self._unknown = [i for i in range(0x7FF) if i not in known]
         self._counter = 7
         self._modulus = self.codec.counter_modulus("ValveCommand")
         self._replay_ids = {self.codec.frame_id(f.target): f.target for f in self.faults if f.kind == "replay"}

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import enum
 from types import MappingProxyType
-from typing import Mapping
+from collections.abc import Mapping
 
 __all__ = ["AbsMode", "PlantMode", "Dtc", "EcuFault", "PlantFault", "SurfaceCode", "VALUE_TABLES",
            "FLAG_TABLES"]

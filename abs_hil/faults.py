@@ -50,12 +50,12 @@ import math
 import tempfile
 import time
 import uuid
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
+from collections.abc import Callable
 
 import can
-import numpy as np
 
 from abs_common.bus import open_bus
 from abs_common.codec import default_codec
@@ -111,7 +111,8 @@ def default_cases() -> list[Case]:
         Case("unknown_id_flood", "5 frames of unknown IDs per ms, 1–3 s", (Fault("flood", 1.0, 3.0, rate=5),)),
         Case("command_loss_10pct", "10 % random loss of ValveCommand, 1–5 s",
              (Fault("drop", 1.0, 5.0, target="ValveCommand", probability=0.10),)),
-        Case("command_burst_50ms", "every ValveCommand lost for 50 ms", (Fault("drop", 1.0, 1.05, target="ValveCommand"),),
+        Case("command_burst_50ms", "every ValveCommand lost for 50 ms",
+             (Fault("drop", 1.0, 1.05, target="ValveCommand"),),
              forces_base_braking=True),
         Case("delay_5ms", "PlantSensors delayed by 5 ms, 1–3 s", (Fault("delay", 1.0, 3.0, delay=0.005),),
              forces_base_braking=True),
@@ -269,7 +270,10 @@ def run_case(scenario_name: str, case: Case | None, *, dt: float = 1e-3, control
     channel = f"abs-hil-faults-{uuid.uuid4().hex[:8]}-bus"   # no trailing digits: BLF takes them as a channel number
     bus_config = {"interface": "virtual", "channel": channel}
     now_box = [0.0]
-    clock: Callable[[], float] = lambda: now_box[0]
+
+    def clock() -> float:
+        return now_box[0]
+
     ecu_targets = [f for f in faults if f.target in _ECU_SENDS]
     plant_targets = [f for f in faults if f.target not in _ECU_SENDS]
 
@@ -551,7 +555,8 @@ def markdown(result: dict[str, Any]) -> str:
     base = result["baseline"]
     lines = [f"Fault campaign, scenario {result['scenario']}, profile {result.get('profile', 'classic')}, "
              f"dt = {result['dt'] * 1e3:g} ms, "
-             f"{result['clock']}. Baseline: slip MAE {base['slip_mae']:.5f}, stop {format_value(base['stop_distance_m'])} m, "
+             f"{result['clock']}. Baseline: slip MAE {base['slip_mae']:.5f}, "
+             f"stop {format_value(base['stop_distance_m'])} m, "
              f"lock {base['wheel_lock_s']:.3f} s.", "",
              "| case | detected | detection ms | DTC ms | ECU mode | DTC | plant | slip MAE | stop m (Δ) | "
              "lock s (longest) | stopped | lost / unlogged frames | forged frames applied | SecOC failures | targets |",
@@ -563,8 +568,10 @@ def markdown(result: dict[str, Any]) -> str:
         det = "—" if r["detection_time_s"] is None else f"{r['detection_time_s'] * 1e3:.0f}"
         dtc_ms = "—" if r.get("dtc_time_s") is None else f"{r['dtc_time_s'] * 1e3:.0f}"
         delta = r.get("stop_distance_vs_baseline_m")
-        lines.append(f"| {r['name']} | {format_value(r['detected'])} | {det} | {dtc_ms} | {r['mode']} | {r['dtc']} | {r['plant_reaction']} | "
-                     f"{r['slip_mae']:.5f} | {format_value(r['stop_distance_m'], 5)} ({'—' if delta is None else f'{delta:+.2f}'}) | "
+        delta_text = "—" if delta is None else f"{delta:+.2f}"
+        lines.append(f"| {r['name']} | {format_value(r['detected'])} | {det} | {dtc_ms} | {r['mode']} | {r['dtc']} | "
+                     f"{r['plant_reaction']} | "
+                     f"{r['slip_mae']:.5f} | {format_value(r['stop_distance_m'], 5)} ({delta_text}) | "
                      f"{r['wheel_lock_s']:.3f} ({r['longest_lock_s']:.3f}) | {format_value(r['vehicle_stopped'])} | "
                      f"{r['lost_frames']} / {r['unlogged_frames']} | {r.get('applied_forged_frames', 0)} | "
                      f"{r.get('secoc_failures', 0)} | "
@@ -615,9 +622,12 @@ def _cmd_faults(args: argparse.Namespace) -> int:
             return
         det = "—" if row["detection_time_s"] is None else f"{row['detection_time_s'] * 1e3:.0f} ms"
         dtc_ms = "—" if row.get("dtc_time_s") is None else f"{row['dtc_time_s'] * 1e3:.0f} ms"
-        print(f"  {row['name']:<26} detected {format_value(row['detected']):<4} {det:>6}  DTC after {dtc_ms:>6}  mode {row['mode']:<9} "
-              f"dtc {row['dtc']:<20} slip_mae {row['slip_mae']:.5f}  stop {format_value(row['stop_distance_m'], 5):>7} m  "
-              f"lock {row['wheel_lock_s']:.3f} s  stopped {format_value(row['vehicle_stopped'])}  lost {row['lost_frames']} unlogged {row['unlogged_frames']}"
+        print(f"  {row['name']:<26} detected {format_value(row['detected']):<4} {det:>6}  DTC after {dtc_ms:>6}  "
+              f"mode {row['mode']:<9} "
+              f"dtc {row['dtc']:<20} slip_mae {row['slip_mae']:.5f}  "
+              f"stop {format_value(row['stop_distance_m'], 5):>7} m  "
+              f"lock {row['wheel_lock_s']:.3f} s  stopped {format_value(row['vehicle_stopped'])}  "
+              f"lost {row['lost_frames']} unlogged {row['unlogged_frames']}"
               f"  forged applied {row['applied_forged_frames']}  secoc {row['secoc_failures']}",
               flush=True)
 

@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import argparse
 from dataclasses import dataclass, fields
-from typing import Any, Mapping
+from typing import Any
+from collections.abc import Mapping
 
 from abs_common.errors import ConfigError
 from abs_common.frames import SENSOR_PRESETS

@@ -28,7 +28,8 @@ import math
 import threading
 import time
 from collections import deque
-from typing import Any, Callable, Protocol
+from typing import Any, Protocol
+from collections.abc import Callable
 
 import can
 
@@ -145,7 +146,7 @@ class EcuNode:
         return self.core.steps
 
     # -- context manager: safe state on every exit path --------------------------------
-    def __enter__(self) -> "EcuNode":
+    def __enter__(self) -> EcuNode:
         return self
 
     def __exit__(self, *exc: object) -> None:

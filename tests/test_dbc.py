@@ -320,7 +320,7 @@ def test_bus_load_refuses_an_unbounded_spontaneous_message(tmp_path):
     text = dbc_path().read_text(encoding="cp1252").replace('BA_ "GenMsgDelayTime" BO_ 288 10;\n', "")
     broken = tmp_path / "no_delay.dbc"
     broken.write_text(text, encoding="cp1252")
-    with pytest.raises(DbcError, match="SlipTarget.GenMsgDelayTime"):
+    with pytest.raises(DbcError, match=r"SlipTarget\.GenMsgDelayTime"):
         bus_load(broken)
 
 
@@ -346,7 +346,7 @@ def test_bus_load_refuses_a_classical_frame_longer_than_8_bytes(tmp_path):
                                                            "BO_ 1025 PlantStatus: 12 PLANT")
     path = tmp_path / "long.dbc"
     path.write_text(text, encoding="cp1252")
-    with pytest.raises(DbcError, match="PlantStatus.DLC"):
+    with pytest.raises(DbcError, match=r"PlantStatus\.DLC"):
         bus_load(path)
     with pytest.raises(DbcError, match="PlantStatus: at most 8 bytes in a classical CAN frame"):
         Codec(path)
@@ -422,18 +422,18 @@ def test_schema_check_refuses_two_messages_on_one_frame_id(tmp_path):
     path = tmp_path / "same_id.dbc"
     path.write_text(text, encoding="cp1252")
     cantools.database.load_file(str(path), strict=True)      # a valid DBC
-    with pytest.raises(DbcError, match="Extra: a frame ID of its own .0x100 is also PlantSensors"):
+    with pytest.raises(DbcError, match=r"Extra: a frame ID of its own \(0x100 is also PlantSensors"):
         Codec(path)
 
 
 def test_missing_dbc_names_the_file(tmp_path):
     missing = tmp_path / "nowhere.dbc"
-    with pytest.raises(DbcError, match="nowhere.dbc"):
+    with pytest.raises(DbcError, match=r"nowhere\.dbc"):
         Codec(missing)
 
 
 def test_malformed_dbc_names_the_file(tmp_path):
     bad = tmp_path / "garbage.dbc"
     bad.write_text('VERSION ""\nBO_ 256 Broken: 8 PLANT\n SG_ x : 0|80@1+ (1,0) [0|1] "" ECU\n')
-    with pytest.raises(DbcError, match="garbage.dbc"):
+    with pytest.raises(DbcError, match=r"garbage\.dbc"):
         Codec(bad)

@@ -259,7 +259,7 @@ def test_a_repeated_frame_changes_nothing_and_a_lost_one_advances_the_time_base(
 def _braking_on_ice(est: ReferenceSpeedEstimator, speed: float, seconds: float) -> float:
     """``seconds`` of a car slowing at 0.96 m/s² on a level road, its accelerometer biased by
     0.05 m/s²; returns the true speed at the end (never below 0)."""
-    for _ in range(int(round(seconds / DT))):
+    for _ in range(round(seconds / DT)):
         est.predict(-0.96 + 0.05, DT)
         speed = max(speed - 0.96 * DT, 0.0)
     return speed

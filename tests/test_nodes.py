@@ -370,8 +370,8 @@ class Slow(WrappedNdo):
 @pytest.mark.parametrize("trigger", ["frame", "timer"])
 def test_overruns_set_the_overrun_flag_and_dtc_and_count_on_the_status_frame(channel, trigger):
     peer = vbus(channel)
-    ecu = EcuNode(vbus(channel), EcuConfig(trigger=trigger, failsafe_after=1.0, plausibility=False),   # a frozen reading
-                  controller=Slow())
+    ecu = EcuNode(vbus(channel), EcuConfig(trigger=trigger, failsafe_after=1.0, plausibility=False),
+                  controller=Slow())                                         # plausibility off: a frozen reading
     stop = threading.Event()
     thread = threading.Thread(target=ecu.run, args=(stop,), daemon=True)
     thread.start()
