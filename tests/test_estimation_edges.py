@@ -138,3 +138,25 @@ def test_tooth_angles_and_params_are_checked():
         EdgeSpeedParams(standstill_gap=0.1)
     with pytest.raises(ConfigError, match="tooth_count"):
         WheelSpeedFromEdges(EdgeSpeedParams(tooth_count=48), ToothAngles(43))
+
+
+def test_a_gap_that_may_hide_a_counter_wrap_restarts_on_the_nominal_teeth():
+    """A transport loss of 500 ms at 120 rad/s: 458 edges pass unseen, so the 8-bit count
+    comes back aliased. Without the restart the edge numbers, and so the learned teeth, are
+    off by the lost edges; with it the speed comes back right on the nominal tooth angles."""
+    pitches = tooth_pattern(sigma=0.003)
+    frames = frames_for(lambda t: np.full_like(t, 120.0), 1.5, pitches)
+    keep = (frames.time < 0.8) | (frames.time >= 1.3)                 # the lost frames
+    lossy = type(frames)(frames.time[keep], frames.count[keep], frames.age[keep])
+    est = WheelSpeedFromEdges(EdgeSpeedParams(window=0.0, learn_samples=8))
+    w = run_edges(est, lossy)
+    assert EdgeSpeedParams().alias_gap == pytest.approx(0.5 * 256 * PITCH / 400.0)
+    assert est.resyncs == 1 and not est.learned
+    after = lossy.time >= 1.32
+    assert np.max(np.abs(w[after] - 120.0)) / 120.0 < 0.02           # the nominal pitch error only
+    # Told the wheel never turns faster than 0.5 rad/s, the estimator takes the gap (under its
+    # 34 s alias_gap) for no wrap: it keeps the aliased edge numbers and the learned teeth.
+    learned_then_lost = WheelSpeedFromEdges(EdgeSpeedParams(window=0.0, learn_samples=8, max_wheel_speed=0.5))
+    w_alias = run_edges(learned_then_lost, lossy)
+    assert learned_then_lost.resyncs == 0
+    assert np.max(np.abs(w_alias[after] - 120.0)) > np.max(np.abs(w[after] - 120.0))

@@ -72,6 +72,11 @@ class EdgeSpeedParams(Params):
     standstill_gap: s without an edge from which the wheel reads 0 (the low-speed limit).
     learn_samples: measured pitches per tooth before the learned tooth angles replace the
     nominal ones (0: never learn).
+    max_wheel_speed: rad/s, the fastest a wheel turns (400 ≈ 430 km/h on a 0.3 m wheel).
+    Between two frames further apart than half the counter's range at that speed
+    (``alias_gap``: 42 ms for 48 teeth and 8 bits) the counter may have wrapped unseen, so
+    the edge numbering and the learned teeth's phase are lost: the measurement starts
+    again with the nominal tooth angles (a transport loss; docs/estimation.md).
     """
 
     _key_prefix: ClassVar[str] = "wheel_speed"
@@ -83,6 +88,7 @@ class EdgeSpeedParams(Params):
     revolutions: int = 0
     standstill_gap: float = 0.05
     learn_samples: int = 4
+    max_wheel_speed: float = 400.0
 
     def __post_init__(self) -> None:
         require_int("wheel_speed.tooth_count", self.tooth_count, 4, 1000)
@@ -92,11 +98,17 @@ class EdgeSpeedParams(Params):
         require_int("wheel_speed.revolutions", self.revolutions, 0, 16)
         require_range("wheel_speed.standstill_gap", self.standstill_gap, 0.0, self.age_limit, low_open=True)
         require_int("wheel_speed.learn_samples", self.learn_samples, 0, 1_000_000)
+        require_range("wheel_speed.max_wheel_speed", self.max_wheel_speed, 0.0, 1e4, low_open=True)
 
     @property
     def pitch(self) -> float:
         """2π/N, rad: the nominal angle between two edges."""
         return 2.0 * math.pi / self.tooth_count
+
+    @property
+    def alias_gap(self) -> float:
+        """s: frames further apart than this may hide a wrap of the edge counter."""
+        return 0.5 * self.count_modulus * self.pitch / self.max_wheel_speed
 
 
 class ToothAngles:
@@ -155,10 +167,12 @@ class WheelSpeedFromEdges:
 
     __slots__ = (
         "_age_limit",
+        "_alias_gap",
         "_back",
         "_count",
         "_gap",
         "_index",
+        "_last_sample",
         "_learn_edges",
         "_modulus",
         "_pitch",
@@ -176,6 +190,7 @@ class WheelSpeedFromEdges:
         "new_edge",
         "newest_edge_time",
         "params",
+        "resyncs",
         "span",
         "valid",
         "wheel_speed",
@@ -196,6 +211,8 @@ class WheelSpeedFromEdges:
         self._window = params.window
         self._gap = params.standstill_gap
         self._age_limit = params.age_limit
+        self._alias_gap = params.alias_gap
+        self.resyncs = 0                     # restarts after a gap that may hide a counter wrap
         self.reset()
 
     def reset(self) -> None:
@@ -203,6 +220,7 @@ class WheelSpeedFromEdges:
         self._index = [-1] * self._size      # edge number stored in each slot (−1: none)
         self._time = [0.0] * self._size      # its time, s
         self._started = False
+        self._last_sample = -math.inf
         self._count = 0                      # last raw count seen
         self.wheel_speed = 0.0
         self.valid = False
@@ -223,6 +241,9 @@ class WheelSpeedFromEdges:
         """One frame: its edge counter, the newest edge's age (s) and the frame's sample
         time on the ECU's time base (s). Returns ω, rad/s."""
         saturated = edge_age >= self._age_limit
+        if self._started and sample_time - self._last_sample > self._alias_gap:
+            self._resync()
+        self._last_sample = sample_time
         if not self._started:
             self._started = True
             self._count = edge_count
@@ -265,6 +286,26 @@ class WheelSpeedFromEdges:
         return w
 
     # -- pieces --------------------------------------------------------------------------
+    def _resync(self) -> None:
+        """After a gap that may hide a counter wrap: forget the edges and the learned teeth's
+        phase (nominal angles from here on; learning stays as the caller set it)."""
+        learning = self.learning
+        self._index = [-1] * self._size
+        self._time = [0.0] * self._size
+        self._started = False
+        self.valid = False
+        self.newest_edge_time = -math.inf
+        self.new_edge = False
+        self.span = 0.0
+        if self.learned:
+            self.angles.reset()
+            self.learned = False
+        self._pitch_sum = [0.0] * self.params.tooth_count
+        self._pitch_count = [0] * self.params.tooth_count
+        self._learn_edges = 0
+        self.learning = learning
+        self.resyncs += 1
+
     def _remember(self, n: int, t: float) -> None:
         slot = n % self._size
         self._index[slot] = n
