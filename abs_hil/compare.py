@@ -289,10 +289,12 @@ def compare(scenarios: Sequence[Scenario], controllers: Sequence[str] = DEFAULT_
             modes: Sequence[str] = DEFAULT_MODES, *, dt: float = 1e-3, acceptance: bool = True,
             runner: Runner = offline_runner, transport: str = "offline",
             progress: Callable[[str], None] | None = None, peak_cache: acc.PeakCache | None = None,
-            oracle: bool = False) -> Comparison:
+            oracle: bool = False, sensors: str | None = None) -> Comparison:
     """Run every controller (NAME or NAME:PRESET) in every mode on every scenario, plus
     (``acceptance``) the R13-H adhesion stops and the jump tests for each (controller, mode);
     all with information ``ecu``, and (``oracle``) smc, pi and lqr again with ``oracle``.
+    ``sensors``: the preset of the adhesion stops and the jump tests (None: the ideal one,
+    as they are written); the k_M reference sweeps stay ideal (they run no ECU).
 
     Raises:
         ConfigError: an unknown controller, preset or mode.
@@ -337,7 +339,7 @@ def compare(scenarios: Sequence[Scenario], controllers: Sequence[str] = DEFAULT_
         for surface in acc.ADHESION_SURFACES:
             say(f"k_M sweep: {surface}")
             out.peaks[surface] = cache.get(surface, delay=delay, dt=dt)
-        jump_scenarios = [load_scenario(name) for name in JUMP_SCENARIOS]
+        jump_scenarios = [load_scenario(name).with_sensors(sensors) for name in JUMP_SCENARIOS]
         for name, gains, info in entries:
             spec, shown = specs[(name, gains)], label(name, gains, info)
             for mode in modes:
@@ -346,7 +348,8 @@ def compare(scenarios: Sequence[Scenario], controllers: Sequence[str] = DEFAULT_
                 results: dict[str, acc.AdhesionResult] = {}
                 for surface in acc.ADHESION_SURFACES:
                     say(f"adhesion {surface}: {shown} ({mode})")
-                    run = runner(acc.adhesion_scenario(surface, delay=delay), spec, mode, dt, information=info)
+                    stop = acc.adhesion_scenario(surface, delay=delay).with_sensors(sensors)
+                    run = runner(stop, spec, mode, dt, information=info)
                     results[surface] = acc.judge_adhesion(_Judged(run), out.peaks[surface])
                 out.adhesion[(name, gains, info, mode)] = results
                 jumps = []
@@ -504,7 +507,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--markdown", metavar="FILE", help="write the tables as Markdown")
     p.add_argument("--plot", metavar="FILE", help="write the slip traces (the paper's Figure 5) as PNG")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
-    add_sensors_argument(p)        # the named scenarios; the acceptance stops keep the ideal sensors
+    add_sensors_argument(p)        # the named scenarios, the adhesion stops and the jump tests
     add_bus_arguments(p)
     p.add_argument("--transport", choices=("socketcan", "remote", "virtual"),
                    help="run over the embedded bus transport (as abs-hil run)")
@@ -539,10 +542,11 @@ def cmd_compare(args: argparse.Namespace) -> int:
                 open_transport(explicit, prefer=args.transport) as transport:
             print(f"abs-hil compare: transport {transport.kind}: {transport.description}", flush=True)
             comp = compare(scenarios, controllers, modes, dt=args.dt, acceptance=not args.no_acceptance,
-                           runner=BusRunner(transport, Path(tmp)), transport=transport.kind, progress=progress)
+                           runner=BusRunner(transport, Path(tmp)), transport=transport.kind, progress=progress,
+                           sensors=args.sensors)
     else:
         comp = compare(scenarios, controllers, modes, dt=args.dt, acceptance=not args.no_acceptance,
-                       progress=progress, oracle=args.oracle)
+                       progress=progress, oracle=args.oracle, sensors=args.sensors)
     text = markdown(comp)
     print(text)
     if args.markdown:

@@ -88,6 +88,9 @@ class _RecordingPlant:
     def surface(self) -> Any:
         return self._plant.surface
 
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._plant, name)           # vehicle_speed, metrics_row, … as the plant has them
+
     def step(self, command: ValveCommand, dt: float) -> SensorReading:
         out = self._out
         surface = self._plant.surface
@@ -147,14 +150,18 @@ def part_recorder(rec: Recorded, steps: int) -> None:
     truths, readings, targets, commands = rec.truths, rec.readings, rec.slip_targets, rec.commands
     for k in range(min(steps, len(commands))):
         truth = truths[k]
-        record_row(truth.time, readings[k], truth, targets[k], commands[k], core)
+        r = readings[k]
+        record_row(truth.time, (r.wheel_speed, r.vehicle_speed, r.chamber_pressure), truth, targets[k], commands[k],
+                   core, r)
 
 
 def _filled_recorder(rec: Recorded) -> TraceRecorder:
     core = offline_ecu(rec.scenario, DT)
     recorder = TraceRecorder()
     for k, truth in enumerate(rec.truths):
-        recorder.record(truth.time, rec.readings[k], truth, rec.slip_targets[k], rec.commands[k], core)
+        r = rec.readings[k]
+        recorder.record(truth.time, (r.wheel_speed, r.vehicle_speed, r.chamber_pressure), truth, rec.slip_targets[k],
+                        rec.commands[k], core, r)
     return recorder
 
 

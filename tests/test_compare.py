@@ -73,3 +73,20 @@ def test_compare_takes_a_preset_per_controller_and_names_it():
     assert "| tiny | ndo:paper | hint |" in markdown(comp)
     with pytest.raises(Exception, match="gains"):
         compare([acc.single_surface_scenario("wet", initial_speed=6.0)], ["smc:paper"], ["hint"], acceptance=False)
+
+
+@pytest.mark.slow
+def test_compare_with_production_sensors_runs_the_acceptance_stops_with_them():
+    """--sensors production reaches the adhesion stops and the jump tests, not only the named scenarios."""
+    from abs_hil.compare import compare, offline_runner
+
+    seen = []
+
+    def runner(scenario, controller, mode, dt, information="ecu"):
+        seen.append((scenario.name, scenario.sensor_preset))
+        return offline_runner(scenario, controller, mode, dt, information=information)
+
+    sc = acc.single_surface_scenario("wet", initial_speed=6.0, name="tiny").with_sensors("production")
+    compare([sc], ["ndo"], ["estimate"], runner=runner, sensors="production")
+    assert len(seen) > 1 + len(acc.ADHESION_SURFACES)
+    assert {preset for _, preset in seen} == {"production"}
