@@ -7,7 +7,10 @@ the nominal delay costs, by running the same stops with the ECU told the exact d
 SCENARIO_DIR holds a sweep's drawn scenarios (``--out DIR`` gives DIR/scenarios); each of
 evaluation-FIRST … LAST − 1 runs with the production preset (``with_family_sensors``, the
 sweep's own seed), estimate mode, the ``family`` presets, delay model ``nominal`` and
-``exact``. Prints the mean stop distance / friction-peak ideal per controller and model.
+``exact``. Only scenarios on which every run stopped count (the means are paired: the
+same scenarios for every controller and model). Prints n, the mean stop distance /
+friction-peak ideal per controller and model, and each controller's mean paired
+difference to the first one's.
 """
 
 from __future__ import annotations
@@ -31,20 +34,27 @@ def main() -> None:
     p.add_argument("last", type=int)
     p.add_argument("--controllers", default="ndo,smc,lqr")
     args = p.parse_args()
-    ratios: dict[tuple[str, str], list[float]] = {}
+    controllers = args.controllers.split(",")
+    models = ("nominal", "exact")
+    ratios: dict[tuple[str, str], list[float]] = {(c, m): [] for c in controllers for m in models}
     for i in range(args.first, args.last):
         text = (args.folder / f"evaluation-{i:05d}.toml").read_text()
         scenario = with_family_sensors(scenario_from_dict(tomllib.loads(text)), "production")
         ideal = ideal_stop(scenario).stop_distance_m
-        for controller in args.controllers.split(","):
-            for model in ("nominal", "exact"):
+        row = {}
+        for controller in controllers:
+            for model in models:
                 ecu = offline_ecu(scenario, controller=controller, gains="family", slip_target="estimate",
                                   delay_model=model)
-                distance = run_offline(scenario, ecu, record="metrics").metrics.stop_distance_m
-                if math.isfinite(distance):
-                    ratios.setdefault((controller, model), []).append(distance / ideal)
-    for (controller, model), values in sorted(ratios.items()):
-        print(f"{controller:<6} {model:<8} n={len(values):<4} stop/ideal mean {statistics.fmean(values):.4f}")
+                row[(controller, model)] = run_offline(scenario, ecu, record="metrics").metrics.stop_distance_m
+        if all(math.isfinite(d) for d in row.values()):          # every run stopped: a paired scenario
+            for key, distance in row.items():
+                ratios[key].append(distance / ideal)
+    first = controllers[0]
+    for (controller, model), values in ratios.items():
+        paired = statistics.fmean(v - r for v, r in zip(values, ratios[(first, model)], strict=True))
+        print(f"{controller:<6} {model:<8} n={len(values):<4} stop/ideal mean {statistics.fmean(values):.4f}"
+              f"  minus {first} {paired:+.4f}")
 
 
 if __name__ == "__main__":
