@@ -11,6 +11,8 @@ miss is one call of the function measured here. Both give the same gains (tests/
 
 from __future__ import annotations
 
+import math
+
 import pytest
 
 from abs_common.params import NOMINAL
@@ -25,4 +27,4 @@ SOLVERS = {"hamiltonian": lqr_gain, "scipy": care_gain_scipy}
 def test_care(bench, solver):
     params = LqrParams()
     gain = bench(SOLVERS[solver], *OPERATING_POINT, params)
-    assert all(g == g for g in gain)        # finite, not NaN
+    assert all(math.isfinite(g) for g in gain)

@@ -351,7 +351,6 @@ def test_a_killed_remote_server_is_a_bounded_bus_fault(server, caplog):
         proc.wait(10)
         calls = sends_refused = 0
         fault = None
-        cpu0, wall0 = time.thread_time(), time.monotonic()
         while fault is None and calls < 10_000:
             calls += 1
             try:
@@ -361,13 +360,11 @@ def test_a_killed_remote_server_is_a_bounded_bus_fault(server, caplog):
                 sends_refused += 1
             except BusFault as exc:
                 fault = exc
-        cpu, wall = time.thread_time() - cpu0, time.monotonic() - wall0
         assert fault is not None, "the bus never gave up"
         assert sup.losses == 1 and sup.down and sends_refused >= 1
         # Nothing spins: python-can's recv polled the bus a bounded number of times per
-        # call (it sleeps until the next attempt or its timeout), and the thread mostly slept.
+        # call (it sleeps until the next attempt or its timeout): a count, not a timed assert.
         assert sup.polls <= 3 * calls + 2 * len(attempts)
-        assert cpu < 0.5 * wall
         # The attempts followed the backoff (1 ms doubling, capped at 0.5 s) and ended
         # with the first attempt past the bound.
         gaps = [b - a for a, b in itertools.pairwise(attempts[1:])]

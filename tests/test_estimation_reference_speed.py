@@ -151,7 +151,10 @@ def test_no_release_within_the_budget_below_the_speed_or_early():
     pressure = np.full(n, 4e6)
     assert all(c is None for c in drive_release(SpinUpRelease(), wheel, pressure, sigma=0.01))     # in budget
     assert all(c is None for c in drive_release(SpinUpRelease(), wheel, pressure, speed=5.0))      # too slow
-    assert all(c is None for c in drive_release(SpinUpRelease(), wheel, pressure, start=0.0)[:250])  # settle
+    settle = round(ReleaseParams().settle / DT)
+    early = drive_release(SpinUpRelease(), np.full(settle + 20, 60.0), np.full(settle + 20, 4e6), start=0.0)
+    assert all(c is None for c in early[:settle])                  # none while the brake settles
+    assert RELEASE_COMMAND in early[settle:]                       # and the settle time is what held it back
 
 
 def test_a_release_without_free_rolling_times_out():

@@ -20,6 +20,8 @@ H = 1e-3
 PARAMS = PlausibilityParams()
 DECEL = -30.0          # rad/s²: the clean wheel's steady deceleration
 
+_RNG = random.Random(20261216)      # the accelerometer's noise: one fixed stream, reproducible
+
 
 def clean(k: int) -> tuple[float, float, float, float, float]:
     """Sample k of a braked wheel: (ω, ω̇, x2, v, μ̂), smooth and physical."""
@@ -112,7 +114,7 @@ def test_a_held_wheel_speed_at_a_crawl_is_no_verdict():
 def test_a_wheel_that_holds_its_speed_while_the_vehicle_does_too_is_plausible():
     monitor = PlausibilityMonitor()
     for _ in range(1000):
-        assert monitor.update(H, 50.0, 0.0, 3e6 + random.random(), 3e6, 16.0, 0.3, 0.5, 0.0) == 0
+        assert monitor.update(H, 50.0, 0.0, 3e6 + _RNG.random(), 3e6, 16.0, 0.3, 0.5, 0.0) == 0
 
 
 def test_a_stuck_pressure_with_the_inlet_open_is_confirmed():
@@ -200,12 +202,12 @@ def edges(monitor: PlausibilityMonitor, n: int, speed, *, stop_at: int | None = 
 
 
 def test_edges_of_a_turning_wheel_are_plausible():
-    assert edges(PlausibilityMonitor(pitch=PITCH), 2000, lambda t: 100.0, accel=lambda k: random.random()) is None
+    assert edges(PlausibilityMonitor(pitch=PITCH), 2000, lambda t: 100.0, accel=lambda k: _RNG.random()) is None
 
 
 def test_edges_that_stop_while_the_wheel_turns_are_confirmed_within_a_few_milliseconds():
     monitor = PlausibilityMonitor(pitch=PITCH)
-    found = edges(monitor, 2000, lambda t: 100.0, stop_at=1000, accel=lambda k: random.random())
+    found = edges(monitor, 2000, lambda t: 100.0, stop_at=1000, accel=lambda k: _RNG.random())
     assert found is not None and 1000 <= found <= 1000 + 10
     assert monitor.check == "wheel edges stopped" and monitor.fault == WHEEL_SPEED
 
@@ -213,12 +215,12 @@ def test_edges_that_stop_while_the_wheel_turns_are_confirmed_within_a_few_millis
 def test_edges_that_stop_at_a_crawl_are_no_verdict():
     # At 5 rad/s the wheel can stop within a pitch under the brake: no edge is owed.
     monitor = PlausibilityMonitor(pitch=PITCH)
-    assert edges(monitor, 2000, lambda t: 5.0, stop_at=1000, accel=lambda k: random.random()) is None
+    assert edges(monitor, 2000, lambda t: 5.0, stop_at=1000, accel=lambda k: _RNG.random()) is None
 
 
 def test_a_stuck_accelerometer_is_confirmed_after_accel_frozen_cycles():
     monitor = PlausibilityMonitor(pitch=PITCH)
-    found = edges(monitor, 2000, lambda t: 100.0, accel=lambda k: -3.0 if k >= 1000 else random.random())
+    found = edges(monitor, 2000, lambda t: 100.0, accel=lambda k: -3.0 if k >= 1000 else _RNG.random())
     assert found == 1000 + PARAMS.accel_frozen_cycles
     assert monitor.fault == ACCELEROMETER
 

@@ -200,10 +200,11 @@ def test_the_in_process_rig_honours_its_timeout():
     from abs_common.errors import RunFailed
 
     with open_transport(prefer="virtual") as transport:
-        started = time.monotonic()
-        with pytest.raises(RunFailed, match="did not finish within 1 s"):
+        with pytest.raises(RunFailed, match="did not finish within 1 s") as failed:
             run_on_bus("paper", transport=transport, timeout=1.0)
-    assert time.monotonic() - started < 60.0          # bounded generously: the run itself takes longer
+    # It ended at the timeout, not after the stop: the partial result has fewer steps than the stop's 6216.
+    partial = failed.value.result
+    assert partial is not None and len(partial.trace["time"]) < 6216
 
 
 def test_the_in_process_rig_builds_the_ecu_from_the_same_flags_as_the_process():

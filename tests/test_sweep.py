@@ -89,7 +89,7 @@ def test_a_small_sweep_returns_every_row_with_its_metrics_and_provenance(client,
     assert len(runs) == 12 and summary["failed"] == 0 and summary["workers"] == 2
     assert {(r["scenario_file"], r["controller"], r["slip_target"]) for r in runs} == {
         (f"evaluation-{i:05d}.toml", c, m) for i in range(3) for c in ("ndo", "rule") for m in ("hint", "estimate")}
-    assert summary["stops_per_second"] > 0 and summary["wall_time_s"] > 0
+    assert summary["stops_per_second"] == pytest.approx(summary["rows_computed"] / summary["wall_time_s"])
     spec = load_family("evaluation")
     for r in runs:
         assert r["status"] == "ok" and r["error"] is None and r["sensors"] == "ideal" and r["information"] == "ecu"
