@@ -20,7 +20,6 @@ The compile is optional and safe:
 from __future__ import annotations
 
 import ast
-import hashlib
 import json
 import os
 import shutil
@@ -33,7 +32,7 @@ from setuptools.command.build_ext import build_ext
 
 ROOT = Path(__file__).resolve().parent
 sys.path.insert(0, str(ROOT))
-from abs_common.compiled import PURE_ENV, RECORD_NAME, pure_requested  # noqa: E402 (stdlib only)
+from abs_common.compiled import PURE_ENV, RECORD_NAME, file_sha256, pure_requested  # noqa: E402 (stdlib only)
 
 COMPILED: dict[str, tuple[str, ...]] = {
     "plant_sim": ("plant_sim/config.py", "plant_sim/history.py", "plant_sim/hydraulics.py", "plant_sim/wheel.py",
@@ -115,10 +114,6 @@ def project_sources(paths: tuple[str, ...]) -> list[str]:
     return sorted(p.relative_to(ROOT).as_posix() for p in seen.values())
 
 
-def _sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
-
-
 def _compiler_missing() -> str | None:
     """Why no C extension can be built here, or None."""
     cc = (os.environ.get("CC") or sysconfig.get_config_var("CC") or "cc").split()
@@ -172,7 +167,7 @@ class BuildNative(build_ext):
             try:
                 # mypycify writes the C now (mypy's analysis, ~10-20 s); the compiler runs in run().
                 self.distribution.ext_modules = _mypyc_extensions(self.build_temp or os.path.join("build", "temp"))
-            except BaseException as exc:       # mypyc exits on a type error (SystemExit)
+            except (Exception, SystemExit) as exc:   # mypyc exits on a type error; Ctrl-C stops the build
                 reason = f"mypyc failed ({type(exc).__name__}: {exc})"
         self._pure_reason = reason
         super().finalize_options()
@@ -189,7 +184,7 @@ class BuildNative(build_ext):
         if self._pure_reason is None:
             try:
                 super().run()
-            except BaseException as exc:
+            except (Exception, SystemExit) as exc:    # the compiler failed; Ctrl-C stops the build
                 self._pure_reason = f"the C build failed ({type(exc).__name__}: {exc})"
                 self.extensions = []
                 self._clean_all(set())
@@ -214,7 +209,7 @@ class BuildNative(build_ext):
 
                 record.update({
                     "modules": [_module_name(p) for p in paths],
-                    "sources": {rel: _sha256(ROOT / rel) for rel in project_sources(paths)},
+                    "sources": {rel: file_sha256(str(ROOT / rel)) for rel in project_sources(paths)},
                     "mypy": mypy.version.__version__,
                     "ext_suffix": sysconfig.get_config_var("EXT_SUFFIX"),
                 })

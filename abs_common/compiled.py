@@ -64,7 +64,7 @@ def _module_extension(directory: str, module: str) -> str | None:
     return _extension_path(os.path.join(directory, *subpackages), name)
 
 
-def _sha256(path: str) -> str | None:
+def file_sha256(path: str) -> str | None:
     try:
         with open(path, "rb") as fh:
             return hashlib.sha256(fh.read()).hexdigest()
@@ -119,7 +119,7 @@ def _check(package: str, directory: str) -> tuple[str, frozenset[str], str | Non
         # Built for another Python (other file suffixes), or the extensions were removed.
         return "pure Python (not compiled for this Python)", frozenset(), None
     root = os.path.dirname(directory)
-    changed = sorted(rel for rel, digest in sources.items() if _sha256(os.path.join(root, rel)) != digest)
+    changed = sorted(rel for rel, digest in sources.items() if file_sha256(os.path.join(root, rel)) != digest)
     if changed:
         more = f" and {len(changed) - 1} more" if len(changed) > 1 else ""
         return (f"pure Python (stale: {changed[0]}{more} changed)", frozenset(),

@@ -237,7 +237,8 @@ class FaultyBus(BusWrapper):
         state = self._edges.get(id(fault))
         if state is None:
             age_max = self.codec.signal_range(fault.target, "wheel_edge_age")[1]
-            state = self._edges[id(fault)] = _EdgeState(fault, age_max)
+            modulus = 1 << self.codec.message(fault.target).get_signal_by_name("wheel_edge_count").length
+            state = self._edges[id(fault)] = _EdgeState(fault, age_max, modulus)
         return state
 
     def _edge_fields(self, name: str, msg: can.Message) -> tuple[int, float]:
@@ -254,11 +255,11 @@ class _EdgeState:
     """An edge fault's view of the real edge stream (followed before its window too) and
     what it sends in the window (module docstring: edge_*)."""
 
-    def __init__(self, fault: Fault, age_max: float) -> None:
+    def __init__(self, fault: Fault, age_max: float, modulus: int) -> None:
         self.kind = fault.kind
         self.amount = fault.amount
         self.pitch = 2.0 * math.pi / fault.teeth
-        self.modulus = 256
+        self.modulus = modulus                   # the edge count's wrap, from the DBC
         self.age_max = age_max
         self.count = -1                          # the real stream's last count (−1: none yet)
         self.edge_time = -math.inf               # its newest edge's time, s

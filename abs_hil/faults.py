@@ -59,7 +59,7 @@ import can
 
 from abs_common.bus import open_bus
 from abs_common.codec import default_codec
-from abs_common.faultinject import Fault, FaultyBus, InjectorNode
+from abs_common.faultinject import BUS_KINDS, Fault, FaultyBus, InjectorNode
 from abs_common.keyfile import KeySet
 from abs_common.profile import CLASSIC, ProfileSettings, add_profile_arguments, profile_settings
 from abs_common.wire import AbsMode, Dtc, PlantMode
@@ -357,7 +357,7 @@ def run_case(scenario_name: str, case: Case | None, *, dt: float = 1e-3, control
         for step in range(max_steps):
             now = step * dt
             now_box[0] = now
-            if plant.plant.truth().vehicle_speed < scenario.stop_speed:
+            if plant.plant.vehicle_speed < scenario.stop_speed:
                 break
             if case and case.kill_ecu:
                 if ecu_alive and case.kill_ecu[0] <= now < case.kill_ecu[1]:
@@ -493,9 +493,7 @@ def _cycle_of(case: Case | None) -> float:
     """The cycle time of the message a case disturbs, the fastest of them if several (its
     timeout detects the fault first); PlantSensors for node kills and restarts."""
     codec = default_codec()
-    names = [f.target for f in case.faults if f.kind in ("drop", "delay", "duplicate", "bad_crc", "frozen_counter",
-                                                          "stuck", "offset", "noise", "out_of_range", "edge_stop",
-                                                          "edge_rate", "edge_jitter")] if case else []
+    names = [f.target for f in case.faults if f.kind in BUS_KINDS] if case else []
     return min((codec.cycle_time(n) for n in names), default=codec.cycle_time("PlantSensors"))
 
 

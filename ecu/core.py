@@ -170,29 +170,39 @@ class EcuCore:
                 out = PASSIVE_COMMAND
             else:
                 target, code = self._target(reading, dt, hint_fresh)
-                monitor = self.plausibility
-                if monitor is not None and samples > 0:
-                    if samples > RESYNC_SAMPLES:
-                        monitor.resync()
-                    if self._check_ideal(monitor, reading, dt * samples):
-                        return FAILSAFE_COMMAND
+                monitor = self._checking(samples)
+                if monitor is not None and self._latched(self._check_ideal(monitor, reading, dt * samples)):
+                    return FAILSAFE_COMMAND
                 out = self._control(reading, target, code, dt)
         self._inlet = out.inlet_duty
         self._outlet = out.outlet_duty
         return out
 
-    def _check_ideal(self, monitor: PlausibilityMonitor, reading: SensorReading, h: float) -> bool:
-        """The plausibility checks on an ideal-preset sample; True: a fault was confirmed."""
-        estimator = self.estimator
-        assert estimator is not None
-        observer = estimator.observer
-        fault = monitor.update(h, reading.wheel_speed, observer.wheel_acceleration, reading.chamber_pressure,
-                               observer.wheel_cylinder_pressure, reading.vehicle_speed, observer.friction,
-                               self._inlet, self._outlet)
+    def _checking(self, samples: int) -> PlausibilityMonitor | None:
+        """The plausibility monitor if this step brings a sample (``samples`` > 0), restarted
+        on its evidence after a gap the supervisor bridged; None: no check this step."""
+        monitor = self.plausibility
+        if monitor is None or samples <= 0:
+            return None
+        if samples > RESYNC_SAMPLES:
+            monitor.resync()
+        return monitor
+
+    def _latched(self, fault: int) -> bool:
+        """Keep a confirmed fault's DTC (0: none); True: the core fails safe from now on."""
         if fault:
             self.fault = fault
             return True
         return False
+
+    def _check_ideal(self, monitor: PlausibilityMonitor, reading: SensorReading, h: float) -> int:
+        """The plausibility checks on an ideal-preset sample: the DTC a confirmed fault gives, or 0."""
+        estimator = self.estimator
+        assert estimator is not None
+        observer = estimator.observer
+        return monitor.update(h, reading.wheel_speed, observer.wheel_acceleration, reading.chamber_pressure,
+                              observer.wheel_cylinder_pressure, reading.vehicle_speed, observer.friction,
+                              self._inlet, self._outlet)
 
     def _target(self, reading: SensorReading, dt: float, hint_fresh: bool) -> tuple[float, int]:
         """The slip target for this step and its surface code (0 unless it is the hint's):
@@ -253,18 +263,15 @@ class EcuCore:
         if estimator is not None:
             observer = estimator.observer
             pipeline.friction(observer.friction, observer.wheel_cylinder_pressure)
-            monitor = self.plausibility
-            if monitor is not None and samples > 0:
-                if samples > RESYNC_SAMPLES:
-                    monitor.resync()
+            monitor = self._checking(samples)
+            if monitor is not None:
                 edges = pipeline.edges
                 fault = monitor.update_edges(dt * samples, edges.new_edge, edges.wheel_speed, edges.mid,
                                              reading.wheel_edge_age, observer.wheel_acceleration,
                                              measured.chamber_pressure, observer.wheel_cylinder_pressure,
                                              observer.friction, reading.longitudinal_acceleration,
                                              self._inlet, self._outlet)
-                if fault:
-                    self.fault = fault
+                if self._latched(fault):
                     return FAILSAFE_COMMAND
         override = pipeline.override
         if override is not None:

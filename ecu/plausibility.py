@@ -209,7 +209,9 @@ class PlausibilityMonitor:
                      friction: float, acceleration: float, inlet_duty: float, outlet_duty: float) -> int:
         """One fresh sample of the production preset, ``h`` s after the previous one:
         ``new_edge`` (the frame brought an edge), the last edge period's speed ω_e (rad/s)
-        and the middle of its window (s, the pipeline's time base, as ``time``), the newest
+        and the middle of its window (s, on the pipeline's time base, which starts at the first
+        frame; ``time`` here starts at the first braking sample: only differences of edge times
+        are used, so the two never mix), the newest
         edge's age (s), ω̇_f, x2 and p_w (Pa), μ̂, the accelerometer (m/s²), the duties.
         Returns ``fault``."""
         if self.fault:

@@ -321,7 +321,7 @@ def _parse(data: Mapping[str, Any], source: str | None) -> Scenario:
             frequency=delay_table.get("frequency", PAPER_DELAY.frequency),
         )
     except ConfigError as exc:
-        raise ConfigError(exc.key, exc.expected, exc.got, source=source) from None
+        raise exc.in_file(source) from None
 
     sensors = SensorsConfig.from_table(data.get("sensors", {}), source=source)
     road = _table(data, "road", source)
@@ -426,12 +426,3 @@ def add_sensors_argument(parser: argparse.ArgumentParser) -> None:
                              "wheel speed, pressure and vehicle speed, the paper's setup) or production (tone-"
                              "wheel edges, a pressure ADC, an accelerometer, no vehicle speed; a scenario "
                              "without a lead-in gets 1 s of free rolling)")
-
-
-def load_scenario_with_sensors(path_or_name: str | Path, sensors: str | None) -> Scenario:
-    """``load_scenario(path_or_name).with_sensors(sensors)``: what ``--sensors`` does.
-
-    Raises:
-        ConfigError: as ``load_scenario`` and ``Scenario.with_sensors``.
-    """
-    return load_scenario(path_or_name).with_sensors(sensors)

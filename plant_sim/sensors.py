@@ -135,7 +135,7 @@ class SensorsConfig:
         try:
             return cls(**values)
         except ConfigError as exc:
-            raise ConfigError(exc.key, exc.expected, exc.got, source=source) from None
+            raise exc.in_file(source) from None
 
     def to_table(self) -> dict[str, Any]:
         """The ``[sensors]`` table ``from_table`` reads back equal: the preset alone for

@@ -185,11 +185,6 @@ class Codec:
         """The message's period (GenMsgCycleTime), in seconds."""
         return self.frame_spec(name).cycle_time
 
-    def sensor_preset(self, name: str) -> str:
-        """The sensor preset that sends message ``name`` (the DBC's SensorPreset), '' for every preset."""
-        self._layout(name)
-        return self._presets[name]
-
     def sensor_frame(self, preset: str) -> str:
         """The sensor frame (plant to ECU) of a sensor preset: PlantSensors for ``ideal``,
         ProductionSensors for ``production``, as the DBC's SensorPreset attributes say.

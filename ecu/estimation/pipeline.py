@@ -23,8 +23,8 @@
 
 ``measure(reading, dt)`` returns a ``SensorReading`` of the estimated quantities (ω̂, x̂2, v̂),
 so the core hands every controller and the slip-target estimator the same values.
-``braking`` (the lead-in is over) and ``releasing`` (the valves are a release's this step:
-``override``) tell the core what to do with them. ``friction(...)``: the core passes μ̂ from the
+``braking`` (the lead-in is over) and ``override`` (the valves are a release's this step)
+tell the core what to do with them. ``friction(...)``: the core passes μ̂ from the
 slip-target estimator's friction observer after each step (the next step's μ̂·g).
 
 Everything the pipeline knows is a constant the ECU is built with (``EstimationParams``:
@@ -110,7 +110,6 @@ class IdealPipeline:
     """The ideal preset: the reading is the measurement (the same object)."""
 
     braking = True
-    releasing = False
     override = None
     sigma = 0.0
 
@@ -128,7 +127,7 @@ class ProductionPipeline:
     """The production preset's estimation (see the module docstring).
 
     After ``measure``: ``wheel_speed`` (rad/s), ``pressure`` (Pa), ``speed`` (v̂, m/s),
-    ``sigma`` (1σ of v̂, m/s), ``braking``, ``releasing``, ``time`` (s: the frame's sample
+    ``sigma`` (1σ of v̂, m/s), ``braking``, ``override``, ``time`` (s: the frame's sample
     time on the ECU's own base, the sample periods counted from the first frame, 0),
     ``brake_time`` (s when the brake was recognised, NaN before).
     """
@@ -164,7 +163,6 @@ class ProductionPipeline:
         self._started = False
         self._last: SensorReading | None = None
         self.braking = False
-        self.releasing = False
         self.override: ValveCommand | None = None    # the release's valves this step
         self.brake_time = math.nan
         self.wheel_speed = 0.0
@@ -244,7 +242,6 @@ class ProductionPipeline:
             self.override = rel.update(t - self.brake_time, speed, sigma, w, radius, p_w, chamber, dt,
                                        period, road, reading.wheel_edge_age < 1.5 * period,
                                        self._inlet_gain * math.sqrt(head if head > 0.0 else 0.0))
-            self.releasing = self.override is not None
             if rel.anchor_ready:
                 # A release's anchor (the override goes on with its restore) is trusted; a
                 # controller's dump far below v̂ is weighed at the gate and asks for a release.
