@@ -248,9 +248,9 @@ def build_plausibility(config: EcuConfig) -> PlausibilityMonitor | None:
     its tone wheel's pitch); None when switched off."""
     if not config.plausibility:
         return None
-    import math
+    from .estimation.edges import EdgeSpeedParams
 
-    pitch = 2.0 * math.pi / config.wheel_teeth if config.sensors == "production" else 0.0
+    pitch = EdgeSpeedParams(tooth_count=config.wheel_teeth).pitch if config.sensors == "production" else 0.0
     return PlausibilityMonitor(config.plausibility_params, pitch)
 
 

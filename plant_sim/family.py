@@ -33,8 +33,10 @@ curvature, sliding_friction_min, segment``; ``[disturbances.d1]`` and ``[disturb
 ``sines, peak_fraction (d1 ≤ 0.10, d2 ≤ 0.15), frequency``; ``[delay] mean,
 amplitude_fraction, frequency``; ``[mismatch]`` paper symbol = m; ``[sensors] preset``.
 
-Road grade and sensor seeds are refused with one line until the plant and the scenario
-schema have them (docs/sweeps.md says where they go).
+``[road] grade_percent`` (%, 100·tan θ, positive uphill; absent: level, as both shipped
+families are) is drawn on a stream of its own (``[seed, index, 2]``), so a grade range
+moves none of a scenario's other draws; a scenario's sensor noise seed comes from its name
+(``scenario_sensor_seed``). docs/sweeps.md gives the reasons.
 """
 
 from __future__ import annotations

@@ -9,8 +9,9 @@ paired difference of stop_ratio and slip_mae to the reference (same scenarios, s
 slip_target and sensors, information ``ecu``) with its 95 % bootstrap interval
 (``summary.paired_difference``), and the paired stop_ratio difference by condition: the
 lowest peak friction of the scenario, the initial speed, the disturbances' size (d1's Σ|a|
-over μ_peak,max·F_z·Φ/J with μ_peak,max = 1.1, d2's over g2 at 4 MPa, on the nominal plant,
-as plant_sim.family draws them) and the number of surfaces.
+over μ_peak,max·F_z·Φ/J with μ_peak,max = 1.1, d2's over g2 at 4 MPa, on the nominal plant:
+one fixed scale for every scenario, whereas plant_sim.family scales each draw by the
+scenario's own largest μ_peak) and the number of surfaces.
 """
 
 from __future__ import annotations

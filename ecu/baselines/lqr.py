@@ -4,7 +4,7 @@ re-solved per speed bin (the CARE solved from the Hamiltonian's stable subspace,
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from typing import ClassVar
+from typing import Any, ClassVar
 
 from abs_common.params import NOMINAL, PAPER_DELAY, DelaySchedule, ModelParams, Params, require_range
 
@@ -140,10 +140,7 @@ def lqr_gain(a: float, b: float, params: LqrParams) -> tuple[float, float, float
     """
     import numpy as np
 
-    tp = params.pressure_lag
-    amat = np.array([[a, b, 0.0], [0.0, -1.0 / tp, 0.0], [1.0, 0.0, 0.0]])
-    bmat = np.array([[0.0], [1.0 / tp], [0.0]])
-    q = np.diag([params.slip_weight, 0.0, params.integral_weight])
+    amat, bmat, q = _care_matrices(a, b, params)
     r_inv = 1.0 / params.torque_weight
     hamiltonian = np.block([[amat, -r_inv * (bmat @ bmat.T)], [-q, -amat.T]])
     values, vectors = np.linalg.eig(hamiltonian)
@@ -157,15 +154,22 @@ def lqr_gain(a: float, b: float, params: LqrParams) -> tuple[float, float, float
     return float(kk[0]), float(kk[1]), float(kk[2])
 
 
+def _care_matrices(a: float, b: float, params: LqrParams) -> tuple[Any, Any, Any]:
+    """A, B and Q of the CARE for [e, δT, ∫e] (``lqr_gain``'s docstring), as numpy arrays."""
+    import numpy as np
+
+    tp = params.pressure_lag
+    amat = np.array([[a, b, 0.0], [0.0, -1.0 / tp, 0.0], [1.0, 0.0, 0.0]])
+    bmat = np.array([[0.0], [1.0 / tp], [0.0]])
+    return amat, bmat, np.diag([params.slip_weight, 0.0, params.integral_weight])
+
+
 def care_gain_scipy(a: float, b: float, params: LqrParams) -> tuple[float, float, float]:
     """``lqr_gain`` by ``scipy.linalg.solve_continuous_are`` (the reference the tests compare with)."""
     import numpy as np
     from scipy.linalg import solve_continuous_are
 
-    tp = params.pressure_lag
-    amat = np.array([[a, b, 0.0], [0.0, -1.0 / tp, 0.0], [1.0, 0.0, 0.0]])
-    bmat = np.array([[0.0], [1.0 / tp], [0.0]])
-    q = np.diag([params.slip_weight, 0.0, params.integral_weight])
+    amat, bmat, q = _care_matrices(a, b, params)
     r = np.array([[params.torque_weight]])
     p = solve_continuous_are(amat, bmat, q, r)
     kk = (np.linalg.inv(r) @ bmat.T @ p)[0]
