@@ -1,13 +1,13 @@
 """``abs-hil tune``: the one tuning protocol, the same for every controller (docs/tuning-protocol.md).
 
-    abs-hil tune CONTROLLER[,CONTROLLER…] [--budget 2000] [--scenarios 20] [--workers N]
-                 [--scheduler ADDRESS] [--out DIR] [--time-limit S] [--resume]
+    abs-hil tune CONTROLLER[,CONTROLLER…] [--budget 2000] [--scenarios 20] [--sensors ideal|production]
+                 [--workers N] [--scheduler ADDRESS] [--out DIR] [--time-limit S] [--resume]
 
 For each controller: the parameters of ``SPACES`` (3–6 each, with ranges), searched by
 scipy's bounded Nelder–Mead from the controller's ``tuned`` preset, every candidate run on
 the same ``--scenarios`` scenarios of the ``tuning`` family (common random numbers: the
 family's scenarios 0 … N − 1, drawn from its seed) in both slip-target modes, with equal
-information (``ecu``) and the ``ideal`` sensors, through the sweep engine
+information (``ecu``) and the ``--sensors`` preset (default ``ideal``), through the sweep engine
 (``abs_hil.sweep.runner``: its cluster, its cells, its rows). The objective is
 
     J = mean over the scenarios of stop distance / ideal (estimate mode)
@@ -17,7 +17,9 @@ with a stop that errs or does not end within the scenario's duration counted as
 stop distance / ideal = FAILED_RATIO. The search ends when the next candidate would exceed
 ``--budget`` stops (the same for every controller) or when Nelder–Mead converges; the best
 candidate seen is the result. DIR/CONTROLLER/evaluations.jsonl holds every candidate
-(values, J, its two terms, stops so far); DIR/CONTROLLER/result.json the best, J of the
+(values, J, its two terms, stops so far, and the protocol it was run under: the family's
+spec hash, the scenario count and the sensors, which ``--resume`` checks before any work);
+DIR/CONTROLLER/result.json the best, J of the
 ``tuned`` preset (the first candidate) and the ``family`` preset as Python to paste into
 the controller's module.
 """
@@ -141,8 +143,9 @@ class Tuner:
     """One controller's protocol run on an open Dask client (``abs_hil.sweep.runner``)."""
 
     def __init__(self, client: Any, controller: str, texts: Mapping[str, str], context: Mapping[str, Any], *,
-                 dt: float, budget: int, time_limit: float, log: Path) -> None:
+                 dt: float, budget: int, time_limit: float, log: Path, sensors: str = "ideal") -> None:
         self.client = client
+        self.sensors = sensors
         self.controller = controller
         self.space = SPACES[controller]
         self.texts = dict(texts)
@@ -180,13 +183,14 @@ class Tuner:
             self.stops += self.stops_per_candidate
             record = {**earlier, "stops": self.stops, "replayed": True}
         else:
-            cells = [Cell(name, self.controller, mode, "ideal", "ecu", gains="tuned", values=items)
+            cells = [Cell(name, self.controller, mode, self.sensors, "ecu", gains="tuned", values=items)
                      for name in self.texts for mode in MODES]
             started = time.perf_counter()
             result = run_cells(self.client, cells, self.texts, self.context, dt=self.dt,
                                time_limit=self.time_limit, priority=1)
             self.stops += len(cells)
             record = {"candidate": len(self.evaluations), "controller": self.controller, "values": dict(values),
+                      **protocol(self.context, len(self.texts), self.sensors),
                       **objective(result.rows), "stops": self.stops, "wall_time_s": time.perf_counter() - started,
                       "cpu_time_s": sum(r.get("cell_cpu_time_s") or 0.0 for r in result.rows),
                       "errors": sorted({r["error"] for r in result.rows if r.get("error")})[:3]}
@@ -240,6 +244,36 @@ class Tuner:
                 "preset": preset_text(self.controller, best["values"])}
 
 
+def protocol(context: Mapping[str, Any], scenarios: int, sensors: str) -> dict[str, Any]:
+    """What a candidate's J depends on besides its values: the family's spec hash, the number
+    of scenarios and the sensor preset (each evaluation record carries them)."""
+    return {"spec_hash": context["spec_hash"], "scenarios": scenarios, "sensors": sensors}
+
+
+def earlier_records(log: Path, expected: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """The evaluation records of an earlier run in ``log``, checked to come from the same
+    protocol (``expected``: ``protocol``'s keys).
+
+    Raises:
+        ConfigError: a line is not a record, or a record was run under another protocol (or
+            before records said which).
+    """
+    records = []
+    for number, line in enumerate(log.read_text(encoding="utf-8").splitlines(), start=1):
+        if not line.strip():
+            continue
+        try:
+            record = json.loads(line)
+        except json.JSONDecodeError as exc:
+            raise ConfigError(f"{log}:{number}", "a JSON evaluation record") from exc
+        theirs = {key: record.get(key) for key in expected} if isinstance(record, dict) else None
+        if theirs != dict(expected):
+            raise ConfigError("--resume", f"evaluations run under {dict(expected)}, but {log}:{number} was run "
+                              f"under {theirs}: give another --out")
+        records.append(record)
+    return records
+
+
 def preset_text(controller: str, values: Mapping[str, float]) -> str:
     """The ``family`` preset as Python for the controller's module (4 significant digits)."""
     plain = {k: v for k, v in values.items() if "." not in k}
@@ -266,6 +300,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help=f"stops per controller (default {DEFAULT_BUDGET})")
     p.add_argument("--scenarios", type=int, default=DEFAULT_SCENARIOS,
                    help=f"tuning-family scenarios every candidate runs, in both modes (default {DEFAULT_SCENARIOS})")
+    p.add_argument("--sensors", default="ideal", help="the sensor preset every candidate runs (default ideal)")
     p.add_argument("--scheduler", metavar="ADDRESS", help="a Dask scheduler (default an embedded LocalCluster)")
     p.add_argument("--workers", type=int, metavar="N", help="LocalCluster worker processes (default one per core)")
     p.add_argument("--out", metavar="DIR", default="out/tuning", help="where the logs go (default out/tuning)")
@@ -280,6 +315,7 @@ def run_command(args: argparse.Namespace) -> int:
     from plant_sim.family import draw_scenarios, load_family, scenario_file_name
     from plant_sim.scenario import write_scenario
 
+    from abs_common.frames import SENSOR_PRESETS
     from abs_common.process import write_json
 
     from .sweep.provenance import project_identity
@@ -296,8 +332,21 @@ def run_command(args: argparse.Namespace) -> int:
                           "at least)", args.budget)
     if args.workers is not None and not 1 <= args.workers <= 1024:
         raise ConfigError("--workers", "an integer in [1, 1024]", args.workers)
+    if args.sensors not in SENSOR_PRESETS:
+        raise ConfigError("--sensors", f"one of {', '.join(SENSOR_PRESETS)}", args.sensors)
     spec = load_family(FAMILY)
     out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise ConfigError("--out", "a folder (or a path to make one at)", str(out))
+    expected = {"spec_hash": spec.digest, "scenarios": args.scenarios, "sensors": args.sensors}
+    earlier: dict[str, list[dict[str, Any]]] = {}
+    for controller in controllers:
+        log = out / controller / "evaluations.jsonl"
+        if log.exists() and log.stat().st_size > 0:
+            if not args.resume:
+                raise ConfigError("--out", f"a folder without an earlier tuning of {controller} ({log} exists): "
+                                  "give --resume to replay it, or another --out", str(out))
+            earlier[controller] = earlier_records(log, expected)
     folder = out / "scenarios"
     folder.mkdir(parents=True, exist_ok=True)
     texts = {}
@@ -308,23 +357,22 @@ def run_command(args: argparse.Namespace) -> int:
     context = {"dt": spec.dt, "time_limit_s": args.time_limit, "family": spec.name, "spec_hash": spec.digest,
                "seed": spec.seed, **identity}
     print(f"abs-hil tune: {', '.join(controllers)} on {args.scenarios} scenarios of {spec.name} (spec "
-          f"{spec.digest}, seed {spec.seed}) × {len(MODES)} modes, budget {args.budget} stops each", flush=True)
+          f"{spec.digest}, seed {spec.seed}) × {len(MODES)} modes, {args.sensors} sensors, budget "
+          f"{args.budget} stops each", flush=True)
     with open_client(args.scheduler, args.workers) as client:
         warm_up(client)
         for controller in controllers:
             folder = out / controller
             folder.mkdir(parents=True, exist_ok=True)
             log = folder / "evaluations.jsonl"
-            earlier = []
-            if args.resume and log.exists():
-                earlier = [json.loads(line) for line in log.read_text(encoding="utf-8").splitlines() if line.strip()]
             log.write_text("")
             tuner = Tuner(client, controller, texts, context, dt=spec.dt, budget=args.budget,
-                          time_limit=args.time_limit, log=log)
-            tuner.replay(earlier)
+                          time_limit=args.time_limit, log=log, sensors=args.sensors)
+            tuner.replay(earlier.get(controller, []))
             result = tuner.run()
             result.update(family=spec.name, spec_hash=spec.digest, seed=spec.seed, scenarios=args.scenarios,
-                          slip_weight=SLIP_WEIGHT, failed_ratio=FAILED_RATIO, provenance=identity)
+                          sensors=args.sensors, slip_weight=SLIP_WEIGHT, failed_ratio=FAILED_RATIO,
+                          provenance=identity)
             write_json(folder / "result.json", result)
             print(f"abs-hil tune: {controller}: J {result['tuned']['objective']:.5f} (tuned) → "
                   f"{result['best']['objective']:.5f} (#{result['best']['candidate']}), {result['stops']} stops, "

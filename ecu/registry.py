@@ -33,6 +33,7 @@ ECU's core, ``ecu.core.EcuCore``.
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import replace
 from typing import Any
@@ -150,6 +151,18 @@ def controller_params(name: str, gains: str = DEFAULT_GAINS, *, delay: DelaySche
                                   "for its inner pressure loop")
             params = replace(params, **{head: getattr(params, head).with_values(inner)})
     return params
+
+
+def preset_digest(name: str, gains: str = DEFAULT_GAINS, values: Mapping[str, Any] | None = None) -> str:
+    """A short hash (16 hex digits of SHA-256) of the values of controller ``name``'s preset
+    ``gains`` with ``values`` changed (the repr of ``controller_params``): a sweep row records
+    it, so that rows of a preset whose values have changed since are never taken for this
+    preset's on resume.
+
+    Raises:
+        ConfigError: unknown controller or preset.
+    """
+    return hashlib.sha256(repr(controller_params(name, gains, values=values)).encode()).hexdigest()[:16]
 
 
 def make_controller(name: str, *, gains: str = DEFAULT_GAINS, delay: DelaySchedule = PAPER_DELAY,

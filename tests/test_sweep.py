@@ -25,6 +25,7 @@ from abs_hil.cli import main
 from abs_hil.sweep import rows as rowfile
 from abs_hil.sweep.cells import ROW_COLUMNS, Cell
 from abs_hil.sweep.runner import open_client, run_cells, warm_up
+from ecu.registry import preset_digest
 from abs_hil.sweep.summary import BOOTSTRAP_RESAMPLES, bootstrap_mean, describe, paired_difference, summarise
 from plant_sim.family import load_family, write_family
 from plant_sim.scenario import resolve
@@ -281,6 +282,15 @@ def test_an_interrupted_sweep_keeps_its_rows_and_resume_skips_them(client, tmp_p
     message = other.stderr.strip().splitlines()
     assert len(message) == 1 and "--resume" in message[0] and "another spec" in message[0]
 
+    # rule's preset "changed" since its rows were written: they are refused, none is lost
+    text = journal.read_text()
+    journal.write_text(text.replace(f'"gains_digest":"{preset_digest("rule", "tuned")}"', '"gains_digest":"0000"'))
+    changed = sweep_cli(*args, "--resume")
+    message = changed.stderr.strip().splitlines()
+    assert changed.returncode == 2 and len(message) == 1, changed.stderr
+    assert "rule:tuned" in message[0] and "has changed since" in message[0]
+    assert len(rowfile.read_journal(journal)) == 12
+
 
 # --------------------------------------------------------------------------- a separately started cluster
 
@@ -375,6 +385,22 @@ def test_the_summary_pairs_by_scenario_and_its_bootstrap_is_fixed():
     assert describe([], "stop_ratio")["mean"] is None and paired_difference({}, {"a": 1.0})["n"] == 0
 
 
+def test_resume_refuses_rows_of_a_preset_whose_values_have_changed(tmp_path):
+    path = tmp_path / "rows.jsonl"
+    row = {"scenario_file": "a", "controller": "ndo", "gains": "family", "slip_target": "hint", "sensors": "ideal",
+           "information": "ecu", "spec_hash": "h", "status": "ok", "gains_digest": preset_digest("ndo", "family")}
+    older = {**row, "scenario_file": "b", "gains_digest": None}      # written before rows recorded the values
+    path.write_text(json.dumps(row) + "\n")
+    digests = {("ndo", "family"): preset_digest("ndo", "family"), ("rule", "tuned"): preset_digest("rule", "tuned")}
+    assert rowfile.resume_rows(path, "h", "evaluation", digests) == [row]
+    assert preset_digest("ndo", "family") != preset_digest("ndo", "tuned")
+    assert preset_digest("ndo", "tuned", {"k1": 30.0}) != preset_digest("ndo", "tuned")
+    path.write_text(json.dumps(row) + "\n" + json.dumps(older) + "\n")
+    with pytest.raises(ConfigError, match=r"ndo:family .* other values \(digest None\)"):
+        rowfile.resume_rows(path, "h", "evaluation", digests)
+    assert len(rowfile.resume_rows(path, "h", "evaluation", {("rule", "tuned"): "x"})) == 2
+
+
 def test_a_journal_cut_short_by_a_kill_loses_only_its_last_line(tmp_path):
     path = tmp_path / "rows.jsonl"
     good = {"scenario_file": "a", "controller": "ndo", "gains": "tuned", "slip_target": "hint", "sensors": "ideal",
@@ -421,7 +447,9 @@ def test_a_cell_with_values_runs_the_preset_with_them_changed(client, texts):
     by_values = {r["slip_mae"]: r for r in rows if r["status"] == "ok"}
     assert len(by_values) == 2
     bad = [r for r in rows if r["status"] == "error"]
-    assert len(bad) == 1 and "no_such_gain" in bad[0]["error"]
+    assert len(bad) == 1 and "no_such_gain" in bad[0]["error"] and bad[0]["gains_digest"] is None
+    assert {r["gains_digest"] for r in by_values.values()} == {preset_digest("ndo", "tuned"),
+                                                                 preset_digest("ndo", "tuned", {"k1": 30.0})}
 
 
 def test_a_production_cell_runs_the_production_sensors_and_its_row_says_so(client, texts):
@@ -431,6 +459,7 @@ def test_a_production_cell_runs_the_production_sensors_and_its_row_says_so(clien
     assert [r["status"] for r in rows] == ["ok", "ok"], rows
     by_sensors = {r["sensors"]: r for r in rows}
     assert set(by_sensors) == {"ideal", "production"}
+    assert (by_sensors["ideal"]["delay_model"], by_sensors["production"]["delay_model"]) == ("exact", "nominal")
     assert by_sensors["ideal"]["stop_distance_m"] != by_sensors["production"]["stop_distance_m"]
 
 

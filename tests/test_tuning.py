@@ -51,7 +51,8 @@ def test_a_value_out_of_its_range_or_an_unknown_key_is_refused_by_name():
 
 def test_bad_options_are_refused_in_one_line(capsys, tmp_path):
     for extra, fragment in [(["nope"], "controllers"), (["ndo,ndo"], "each once"),
-                            (["ndo", "--scenarios", "0"], "--scenarios"), (["ndo", "--budget", "3"], "--budget")]:
+                            (["ndo", "--scenarios", "0"], "--scenarios"), (["ndo", "--budget", "3"], "--budget"),
+                            (["ndo", "--sensors", "perfect"], "--sensors")]:
         assert main(["tune", *extra, "--out", str(tmp_path / "t")]) == 2
         lines = capsys.readouterr().err.strip().splitlines()
         assert len(lines) == 1 and fragment in lines[0], (extra, lines)
@@ -70,7 +71,24 @@ def test_a_protocol_run_spends_its_budget_on_common_scenarios_and_keeps_the_best
     assert result["best"]["objective"] == min(e["objective"] for e in evaluations)
     assert all(math.isfinite(e["objective"]) and e["failed"] == 0 for e in evaluations)
     assert result["preset"].startswith("FAMILY = replace(TUNED, proportional=")
-    assert result["seed"] == 20260113 and result["family"] == "tuning"
+    assert result["seed"] == 20260113 and result["family"] == "tuning" and result["sensors"] == "ideal"
+    assert all((e["scenarios"], e["sensors"]) == (2, "ideal") for e in evaluations)
+    capsys.readouterr()
+
+    # the same protocol again: refused without --resume, replayed with it (nothing run again)
+    args = ["tune", "pi", "--budget", "10", "--scenarios", "2", "--workers", "1", "--out", str(out)]
+    assert main(args) == 2
+    assert "give --resume" in capsys.readouterr().err
+    assert main([*args, "--resume"]) == 0
+    again = [json.loads(line) for line in (out / "pi" / "evaluations.jsonl").read_text().splitlines()]
+    assert [e["objective"] for e in again] == [e["objective"] for e in evaluations]
+    assert all(e.get("replayed") for e in again)
+    # another protocol (sensors, scenarios) is refused in one line before any work
+    for extra in (["--sensors", "production"], ["--scenarios", "1", "--budget", "10"]):
+        capsys.readouterr()
+        assert main([*args, "--resume", *extra]) == 2
+        lines = capsys.readouterr().err.strip().splitlines()
+        assert len(lines) == 1 and "--resume" in lines[0] and "another --out" in lines[0], lines
 
 
 # --------------------------------------------------------------------------- the NDO's ablations

@@ -16,7 +16,8 @@ import tomllib
 from dataclasses import dataclass
 from typing import Any
 
-from ecu.registry import INFORMATION
+from abs_common.errors import ConfigError
+from ecu.registry import INFORMATION, preset_digest
 
 KEY_COLUMNS = ("scenario_file", "controller", "gains", "slip_target", "sensors", "information")
 """A row's key: one row per cell (with the family spec's hash, the resume key)."""
@@ -30,7 +31,8 @@ SCENARIO_COLUMNS = ("scenario", "index", "initial_speed", "surfaces", "peak_fric
 
 ROW_TYPES: dict[str, str] = {
     "scenario_file": "string", "controller": "string", "gains": "string", "slip_target": "string", "sensors": "string",
-    "information": "string", "status": "string", "error": "string",
+    "information": "string", "gains_digest": "string", "delay_model": "string", "status": "string",
+    "error": "string",
     "slip_mae": "float", "slip_mae_settled": "float", "max_slip": "float", "stop_time_s": "float",
     "stop_distance_m": "float", "wheel_lock_s": "float", "longest_lock_s": "float", "vehicle_stopped": "bool",
     "steps": "int", "run_wall_time_s": "float", "realtime_factor": "float", "ideal_stop_distance_m": "float",
@@ -95,15 +97,17 @@ def prepare() -> None:
 
 
 def compute_cell(request: dict[str, Any]) -> dict[str, Any]:
-    """Run one stop; ``{"metrics": {...}, "cpu_time_s": …}`` (the child's CPU time for the cell:
-    with the wall time it shows how much of a core the cell had), or ``{"error": "Type: message"}``
-    if it raised.
+    """Run one stop; ``{"metrics": {...}, "delay_model": …, "cpu_time_s": …}`` (the delay law
+    the ECU was told, the sensor preset's: ``ecu.estimation.delay``; the child's CPU time for
+    the cell: with the wall time it shows how much of a core the cell had), or
+    ``{"error": "Type: message"}`` if it raised.
     The scenario runs with the cell's sensor preset (``plant_sim.family.with_family_sensors``:
     the scenario's own noise seed; a production run gets the preset's free-rolling lead-in,
     and every metric counts from the brake onset)."""
     started = time.process_time()
     try:
         from abs_common.frames import SENSOR_PRESETS
+        from ecu.estimation.delay import default_delay_model
 
         from ..sim import offline_ecu, run_offline
 
@@ -119,7 +123,8 @@ def compute_cell(request: dict[str, Any]) -> dict[str, Any]:
                           slip_target=request["slip_target"], information=request["information"],
                           values=request.get("values") or None)
         result = run_offline(scenario, ecu, dt, record="metrics")
-        return {"metrics": result.metrics.as_dict(), "cpu_time_s": time.process_time() - started}
+        return {"metrics": result.metrics.as_dict(), "delay_model": default_delay_model(request["sensors"]),
+                "cpu_time_s": time.process_time() - started}
     except Exception as exc:   # (a cell's failure is its row, whatever it is)
         return {"error": error_text(exc)}
 
@@ -147,7 +152,8 @@ def ideal_of(scenario_toml: str) -> dict[str, float]:
 def make_row(cell: Cell, *, outcome: dict[str, Any] | None, ideal: dict[str, Any] | None,
              context: dict[str, Any], worker: str | None = None, wall: float | None = None,
              error: str | None = None) -> dict[str, Any]:
-    """The row of a cell: every ROW_COLUMNS key (None where unknown).
+    """The row of a cell: every ROW_COLUMNS key (None where unknown). ``gains_digest``: the
+    hash of the preset's values (``ecu.registry.preset_digest``), what ``--resume`` checks.
 
     ``outcome``: compute_cell's answer. ``ideal``: ideal_of's. ``context``: dt, time_limit_s,
     family, spec_hash, seed, project_version, project_commit and the scenario's index.
@@ -155,6 +161,10 @@ def make_row(cell: Cell, *, outcome: dict[str, Any] | None, ideal: dict[str, Any
     """
     row: dict[str, Any] = dict.fromkeys(ROW_COLUMNS)
     row.update(cell.as_dict())
+    try:
+        row["gains_digest"] = preset_digest(cell.controller, cell.gains, dict(cell.values) or None)
+    except ConfigError:                    # (values the preset does not have: the cell's error says so)
+        row["gains_digest"] = None
     row.update({k: context.get(k) for k in ("dt", "time_limit_s", "family", "spec_hash", "seed",
                                              "project_version", "project_commit", "index")})
     if ideal is not None:
@@ -167,6 +177,7 @@ def make_row(cell: Cell, *, outcome: dict[str, Any] | None, ideal: dict[str, Any
             if column in row:
                 row[column] = value
         row["cell_cpu_time_s"] = outcome.get("cpu_time_s")
+        row["delay_model"] = outcome.get("delay_model")
     distance, ideal_distance = row["stop_distance_m"], row["ideal_stop_distance_m"]
     if error is None and distance is not None and ideal_distance and math.isfinite(distance):
         row["stop_ratio"] = distance / ideal_distance

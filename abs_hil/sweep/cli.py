@@ -134,7 +134,7 @@ def _sigterm_interrupts() -> Iterator[None]:
 def run_command(args: argparse.Namespace) -> int:
     from abs_common.frames import SENSOR_PRESETS
     from abs_common.process import PLOT_SUFFIXES, check_output_path
-    from ecu.registry import uses_surface_knowledge
+    from ecu.registry import preset_digest, uses_surface_knowledge
     from ecu.slip_estimator import SLIP_TARGET_MODES
     from plant_sim.family import draw_scenarios, load_family, scenario_file_name
     from plant_sim.scenario import write_scenario
@@ -164,7 +164,8 @@ def run_command(args: argparse.Namespace) -> int:
         if not args.resume:
             raise ConfigError("--out", f"a folder without an earlier sweep's rows ({journal_path} exists): give "
                               "--resume to continue that sweep, or another --out", str(out))
-        earlier = rowfile.resume_rows(journal_path, spec.digest, spec.name)
+        earlier = rowfile.resume_rows(journal_path, spec.digest, spec.name,
+                                       {(c, g): preset_digest(c, g) for c, g in specs})
 
     # The scenario files: drawn, written by the scenario writer, sent as the files' text.
     scenario_folder = out / rowfile.SCENARIO_FOLDER

@@ -67,17 +67,27 @@ def latest(rows: Iterable[Mapping[str, Any]]) -> list[dict[str, Any]]:
     return list(out.values())
 
 
-def resume_rows(journal: Path, spec_hash: str, family: str) -> list[dict[str, Any]]:
-    """The journal's rows, checked to come from the spec ``spec_hash``.
+def resume_rows(journal: Path, spec_hash: str, family: str,
+                digests: Mapping[tuple[str, str], str] | None = None) -> list[dict[str, Any]]:
+    """The journal's rows, checked to come from the spec ``spec_hash`` and, for each
+    (controller, gains) of ``digests``, from that preset's values (``gains_digest``).
 
     Raises:
-        ConfigError: a row from another spec (or generator version).
+        ConfigError: a row from another spec (or generator version), or of a preset whose
+            values have changed since (or a row written before rows recorded them).
     """
     rows = latest(read_journal(journal))
     others = sorted({str(r["spec_hash"]) for r in rows} - {spec_hash})
     if others:
         raise ConfigError("--resume", f"rows of the family spec {family} (hash {spec_hash}), but {journal} holds "
                           f"rows of spec {', '.join(others)}: another spec or generator; give another --out")
+    for (controller, gains), digest in (digests or {}).items():
+        stale = sorted({str(r.get("gains_digest")) for r in rows
+                        if r["controller"] == controller and r["gains"] == gains} - {digest})
+        if stale:
+            raise ConfigError("--resume", f"rows of {controller}:{gains} with its values now (digest {digest}), but "
+                              f"{journal} holds rows of that preset with other values (digest {', '.join(stale)}): "
+                              "the preset has changed since; give another --out")
     return rows
 
 

@@ -72,11 +72,11 @@ def warm_worker() -> dict[str, Any]:
 # --------------------------------------------------------------------------- the cluster
 
 def default_workers() -> int:
-    """One worker per core this process may run on."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:          # not Linux
-        return os.cpu_count() or 1
+    """One worker per core this process may use: Dask's own count (``dask.system.cpu_count``:
+    the host's cores, limited by the CPU affinity and a cgroup quota, as in a container)."""
+    from dask.system import cpu_count
+
+    return cpu_count()
 
 
 @contextmanager

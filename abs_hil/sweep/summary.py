@@ -2,8 +2,8 @@
 information) mean, median, p5, p95 and the worst case of each metric, and for each cell the
 paired difference of stop_ratio and slip_mae to the reference NDO (by default ``ndo`` at its
 first preset in the sweep, information ``ecu``: it uses no surface knowledge) with the same
-slip_target and sensors, on the same scenarios, with a 95 % bootstrap interval (numpy, a
-fixed seed, BOOTSTRAP_RESAMPLES resamples of the scenarios).
+slip_target and sensors, on the same scenarios, with a 95 % bootstrap interval (scipy's BCa,
+a fixed seed, BOOTSTRAP_RESAMPLES resamples of the scenarios).
 
 Only ok rows count; a metric's ``non_finite`` counts ok rows without a value (stop_ratio
 of a vehicle that did not stop within the scenario's duration), which the statistics
@@ -24,7 +24,6 @@ SUMMARY_METRICS = ("slip_mae", "stop_ratio", "longest_lock_s")
 BASELINE = "ndo"
 BOOTSTRAP_RESAMPLES = 4000
 BOOTSTRAP_SEED = 13
-_CHUNK = 500
 
 
 def _finite(value: Any) -> bool:
@@ -48,16 +47,19 @@ def describe(rows: Sequence[Mapping[str, Any]], metric: str) -> dict[str, Any]:
 
 def bootstrap_mean(differences: np.ndarray, *, resamples: int = BOOTSTRAP_RESAMPLES,
                    seed: int = BOOTSTRAP_SEED) -> tuple[float, float]:
-    """The 95 % percentile bootstrap interval of the mean of ``differences`` (one per scenario)."""
-    n = differences.size
-    rng = np.random.default_rng(seed)
-    means = np.empty(resamples)
-    for start in range(0, resamples, _CHUNK):
-        stop = min(start + _CHUNK, resamples)
-        picks = rng.integers(0, n, size=(stop - start, n))
-        means[start:stop] = differences[picks].mean(axis=1)
-    low, high = np.percentile(means, [2.5, 97.5])
-    return float(low), float(high)
+    """The 95 % bootstrap interval of the mean of ``differences`` (one per scenario):
+    ``scipy.stats.bootstrap``, bias-corrected and accelerated (BCa), ``resamples`` resamples
+    drawn from a generator seeded ``seed``. Differences that are all equal (one scenario, or a
+    cell paired with itself) have no spread: the interval is that value."""
+    from scipy.stats import bootstrap
+
+    values = np.asarray(differences, dtype=float)
+    if values.size < 2 or float(np.ptp(values)) == 0.0:
+        mean = float(values.mean())
+        return mean, mean
+    result = bootstrap((values,), np.mean, n_resamples=resamples, confidence_level=0.95, method="BCa",
+                       vectorized=True, rng=np.random.default_rng(seed))
+    return float(result.confidence_interval.low), float(result.confidence_interval.high)
 
 
 def paired_difference(these: Mapping[str, float], baseline: Mapping[str, float]) -> dict[str, Any]:
