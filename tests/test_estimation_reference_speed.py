@@ -145,6 +145,31 @@ def test_a_release_dumps_anchors_at_free_rolling_and_restores():
     assert all(c is None for c in commands[back:])
 
 
+@pytest.mark.parametrize("lost", [None, 0.058, 0.062, 0.066, 0.07])
+def test_a_lost_frame_during_the_spin_up_is_no_anchor(lost):
+    """A frame lost while the wheel still spins up (one step of 2·dt), or a step that differs
+    from the last in its last bit (the times summed as the pipeline sums them: at 0.0625 s the
+    sum crosses a power of two), keeps ω' over the span the stored steps really cover: the
+    wheel is not taken for rolling with the road and anchors only once it rolls, at 20 m/s
+    (before, the ring restarted at either and the spinning wheel anchored 6 % low)."""
+    rel = SpinUpRelease(ReleaseParams(budget=0.005))
+    time, step, anchor = 0.0, DT, None
+    for k in range(200):
+        if k:
+            samples = 2 if lost is not None and abs(time + DT - lost) < DT / 2 else 1
+            later = time + samples * DT
+            time, step = later, later - time
+        pressure = 4e6 if time < 0.02 else max(4e6 - (time - 0.02) * 1.6e8, 0.0)
+        chamber = max(4e6 - time * 1.6e8, 0.0) if time < 0.09 else min((time - 0.09) * 2.5e8, 4e6)
+        wheel = float(np.interp(time, [0.0, 0.05, 0.08, 1.0],
+                                [0.9 * 20 / 0.3, 0.9 * 20 / 0.3, 20 / 0.3, (20 - 0.5) / 0.3]))
+        rel.update(1.0 + time, 20.0, 0.2, wheel, 0.3, pressure, chamber, step, inlet_rate=3e8)
+        if rel.anchor_ready:
+            anchor = (time, rel.anchor_speed)
+            break
+    assert anchor is not None and anchor[0] >= 0.08 and anchor[1] == pytest.approx(20.0, abs=0.02), anchor
+
+
 def test_no_release_within_the_budget_below_the_speed_or_early():
     n = 50
     wheel = np.full(n, 60.0)

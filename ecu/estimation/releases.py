@@ -173,7 +173,9 @@ class SpinUpRelease:
         "_pressure_before",
         "_requested",
         "_restore_started",
+        "_same",
         "_started",
+        "_steps",
         "_wheel",
         "anchor_ready",
         "anchor_speed",
@@ -205,6 +207,8 @@ class SpinUpRelease:
         self._restore_started = -math.inf
         self._pressure_before = 0.0
         self._wheel: list[float] = []      # ω over the last _RING steps
+        self._steps: list[float] = []      # the step length (s) that ended at each of them
+        self._same = 0                     # the newest steps of length _dt, this one included
         self._head = 0
         self._armed = False
         self._low_since = math.inf
@@ -228,19 +232,34 @@ class SpinUpRelease:
         p = self.params
         self.anchor_ready = False
         ring = self._wheel
-        if dt != self._dt:
-            self._dt = dt
+        steps = self._steps
+        if not ring:                                   # the first step: no history yet
             ring = self._wheel = [wheel_speed] * _RING
+            steps = self._steps = [dt] * _RING
+            self._dt = dt
+            self._same = _RING
             self._head = 0
+        elif dt == self._dt:
+            self._same += 1
+        else:                                          # a longer step (frames lost) or another rate
+            self._dt = dt
+            self._same = 1
         head = self._head
         span = p.acceleration_span
         if 3.0 * edge_period > span:
             span = 3.0 * edge_period
         n = int(span / dt + 0.999)
         n = 1 if n < 1 else (_RING - 1 if n >= _RING else n)
-        accel = (wheel_speed - ring[(head - n) % _RING]) / (n * dt)     # ω' over the span, rad/s²
+        if self._same >= n:
+            elapsed = n * dt
+        else:                                          # the span holds steps of other lengths
+            elapsed = dt
+            for k in range(n - 1):
+                elapsed += steps[(head - k) % _RING]
+        accel = (wheel_speed - ring[(head - n) % _RING]) / elapsed     # ω' over the span, rad/s²
         head = head + 1 if head + 1 < _RING else 0
         ring[head] = wheel_speed
+        steps[head] = dt
         self._head = head
 
         phase = self.phase
