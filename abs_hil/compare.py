@@ -87,8 +87,10 @@ Runner = Callable[..., RunRecord]
 
 def label(controller: str, gains: str = "tuned", information: str = "ecu") -> str:
     """How the tables name a controller: ``smc``, ``smc:family``, ``smc (oracle)``."""
+    from ecu.registry import information_label
+
     text = controller if gains == "tuned" else f"{controller}:{gains}"
-    return text + (" (oracle)" if information == "oracle" else "")
+    return text + information_label(information)
 
 
 def offline_runner(scenario: Scenario, controller: str, mode: str, dt: float, information: str = "ecu") -> RunRecord:
@@ -299,7 +301,7 @@ def compare(scenarios: Sequence[Scenario], controllers: Sequence[str] = DEFAULT_
     Raises:
         ConfigError: an unknown controller, preset or mode.
     """
-    from ecu.registry import FACTORIES, split_spec, uses_surface_knowledge
+    from ecu.registry import FACTORIES, oracle_runs, split_spec
     from ecu.slip_estimator import SLIP_TARGET_MODES
 
     entries: list[tuple[str, str, str]] = []
@@ -311,7 +313,8 @@ def compare(scenarios: Sequence[Scenario], controllers: Sequence[str] = DEFAULT_
         specs[(name, gains)] = f"{name}:{gains}"
         entries.append((name, gains, "ecu"))
     if oracle:
-        entries += [(name, gains, "oracle") for name, gains, _ in list(entries) if uses_surface_knowledge(name)]
+        entries += [(name, gains, "oracle") for name, gains, _ in list(entries)
+                    if any(oracle_runs(name, m) for m in modes)]
     for m in modes:
         if m not in SLIP_TARGET_MODES:
             raise ConfigError("slip_target", f"names from {', '.join(SLIP_TARGET_MODES)}", m)
@@ -329,8 +332,8 @@ def compare(scenarios: Sequence[Scenario], controllers: Sequence[str] = DEFAULT_
             "ideal_method": "analytic v' = -mu_peak(surface(t))*g*cos(grade) - g*sin(grade), from the onset"}
         for name, gains, info in entries:
             for mode in modes:
-                if info == "oracle" and mode != "hint":
-                    continue            # in estimate mode the core makes every controller ignore the hint
+                if info == "oracle" and not oracle_runs(name, mode):
+                    continue
                 say(f"{scenario.name}: {label(name, gains, info)} ({mode})")
                 out.runs.append(runner(scenario, specs[(name, gains)], mode, dt, information=info))
     if acceptance:
@@ -343,7 +346,7 @@ def compare(scenarios: Sequence[Scenario], controllers: Sequence[str] = DEFAULT_
         for name, gains, info in entries:
             spec, shown = specs[(name, gains)], label(name, gains, info)
             for mode in modes:
-                if info == "oracle" and mode != "hint":
+                if info == "oracle" and not oracle_runs(name, mode):
                     continue
                 results: dict[str, acc.AdhesionResult] = {}
                 for surface in acc.ADHESION_SURFACES:

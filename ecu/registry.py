@@ -124,6 +124,19 @@ def uses_surface_knowledge(name: str) -> bool:
     return name in SURFACE_KNOWLEDGE
 
 
+def oracle_runs(name: str, slip_target: str) -> bool:
+    """Whether an ``oracle`` run of controller ``name`` in ``slip_target`` mode is a run of its
+    own: only for a controller that uses surface knowledge, and only in hint mode (in estimate
+    mode the core makes every controller ignore the hint, so it would equal the ``ecu`` run).
+    Every comparison, sweep and table applies this one rule."""
+    return uses_surface_knowledge(name) and slip_target == "hint"
+
+
+def information_label(information: str) -> str:
+    """What every table adds to an oracle row's name: `` (oracle)``; nothing for ``ecu``."""
+    return " (oracle)" if information == "oracle" else ""
+
+
 def controller_params(name: str, gains: str = DEFAULT_GAINS, *, delay: DelaySchedule = PAPER_DELAY,
                       values: Mapping[str, Any] | None = None) -> Params:
     """The Params of controller ``name`` at preset ``gains``, told ``delay``, with ``values``

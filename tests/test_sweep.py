@@ -439,6 +439,18 @@ def test_oracle_rows_and_presets_are_cells_of_their_own_labelled_in_the_summary(
     assert "smc:tuned/hint/ideal (oracle)" in done.stdout and "ndo:family-no-rbf/hint/ideal" in done.stdout
 
 
+def test_the_plot_and_the_tables_label_an_oracle_cell_alike():
+    from abs_hil.compare import label
+    from abs_hil.sweep.cli import cell_label
+    from abs_hil.sweep.plot import _label
+
+    cell = {"controller": "smc", "gains": "family", "slip_target": "hint", "sensors": "ideal", "information": "oracle"}
+    assert _label(cell, ["gains", "information"]) == "smc (oracle)\nfamily"
+    assert cell_label(cell) == "smc:family/hint/ideal (oracle)"
+    assert label("smc", "family", "oracle") == "smc:family (oracle)"
+    assert _label({**cell, "information": "ecu"}, ["information"]) == "smc"
+
+
 def test_a_cell_with_values_runs_the_preset_with_them_changed(client, texts):
     first = "evaluation-00000.toml"
     cells = [Cell(first, "ndo", "hint", "ideal"), Cell(first, "ndo", "hint", "ideal", values=(("k1", 30.0),)),

@@ -53,7 +53,9 @@ def scenario_conditions(path: Path) -> dict[str, float]:
 
 
 def _name(row: Mapping[str, Any]) -> str:
-    return f"{row['controller']}:{row['gains']}" + (" (oracle)" if row["information"] == "oracle" else "")
+    from ecu.registry import information_label
+
+    return f"{row['controller']}:{row['gains']}" + information_label(row["information"])
 
 
 def breakdown(rows: Sequence[Mapping[str, Any]], conditions: Mapping[str, Mapping[str, float]],

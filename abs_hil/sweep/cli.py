@@ -99,7 +99,9 @@ def cell_label(cell: Mapping[str, Any]) -> str:
     `` (oracle)`` for an oracle cell."""
     name = "/".join(str(cell[k]) for k in ("slip_target", "sensors"))
     label = f"{cell['controller']}:{cell['gains']}/{name}"
-    return label + (" (oracle)" if cell.get("information") == "oracle" else "")
+    from ecu.registry import information_label
+
+    return label + information_label(str(cell.get("information")))
 
 
 def _names(option: str, text: str | None, known: Sequence[str], default: Sequence[str]) -> list[str]:
@@ -134,7 +136,7 @@ def _sigterm_interrupts() -> Iterator[None]:
 def run_command(args: argparse.Namespace) -> int:
     from abs_common.frames import SENSOR_PRESETS
     from abs_common.process import PLOT_SUFFIXES, check_output_path
-    from ecu.registry import preset_digest, uses_surface_knowledge
+    from ecu.registry import oracle_runs, preset_digest
     from ecu.slip_estimator import SLIP_TARGET_MODES
     from plant_sim.family import draw_scenarios, load_family, scenario_file_name
     from plant_sim.scenario import write_scenario
@@ -178,7 +180,7 @@ def run_command(args: argparse.Namespace) -> int:
         indices[path.name] = index
     infos = [info for info in INFORMATION if info == "ecu" or args.oracle]
     wanted = [Cell(name, c, m, s, info, gains=g) for name in texts for c, g in specs for m in modes for s in sensors
-              for info in infos if info == "ecu" or (uses_surface_knowledge(c) and m == "hint")]
+              for info in infos if info == "ecu" or oracle_runs(c, m)]
     done = {rowfile.row_key(r) for r in earlier if r.get("status") == "ok"}
     todo = [cell for cell in wanted if cell.key not in done]
     identity = project_identity()

@@ -14,7 +14,12 @@ from .summary import CELL_COLUMNS, worst_cases
 
 
 def _label(cell: Mapping[str, Any], varying: Sequence[str]) -> str:
-    return "\n".join(str(cell[k]) for k in ("controller", *varying))
+    """The cell's controller and the columns that vary among the cells; an oracle cell's
+    controller is labelled `` (oracle)`` as in every table."""
+    from ecu.registry import information_label
+
+    names = [f"{cell['controller']}{information_label(str(cell['information']))}"]
+    return "\n".join([*names, *(str(cell[k]) for k in varying if k != "information")])
 
 
 def plot_sweep(rows: Sequence[Mapping[str, Any]], summary: Sequence[Mapping[str, Any]], path: str | Path, *,
