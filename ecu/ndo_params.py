@@ -94,9 +94,9 @@ TUNED_GAINS = replace(PAPER_GAINS, k2=300.0, varsigma1=8.0, varsigma2=100.0, n1=
                       x3_estimate="ndo", low_speed=5.0, low_speed_margin=0.2)
 
 # The one tuning protocol on the tuning family (docs/tuning-protocol.md): `abs-hil tune ndo
-# --budget 600 --scenarios 20` from `tuned`: 15 candidates, J 1.0814 (tuned) → 1.0640 (best,
-# candidate 11), values to 4 significant digits.
-FAMILY_GAINS = replace(TUNED_GAINS, k1=527.6, k2=196.4, varsigma1=7.706, varsigma2=130.5, n1=4170.0)
+# --budget 2000 --scenarios 20` from `tuned`: 50 candidates, J 1.0813 (tuned) → 1.0592 (best,
+# candidate 49), values to 4 significant digits; k1 ended at its range's upper edge (600 s⁻¹).
+FAMILY_GAINS = replace(TUNED_GAINS, k1=600.0, k2=383.5, varsigma1=13.96, varsigma2=51.37, n1=3235.0)
 
 ABLATIONS: dict[str, dict[str, Any]] = {
     "no-rbf": {"eta": 0.0},

@@ -61,11 +61,11 @@ TUNED = LqrParams()
 """``tuned``: the original tuning (docs/baselines.md: coordinate descent on the paper scenario
 and its two mismatch variants)."""
 
-FAMILY = replace(TUNED, slip_weight=100.0, integral_weight=382400.0, pressure_lag=0.03,
-                 pressure=replace(TUNED.pressure, bandwidth=334.0))
+FAMILY = replace(TUNED, slip_weight=100.3, integral_weight=464100.0, pressure_lag=0.03,
+                 pressure=replace(TUNED.pressure, bandwidth=387.8))
 """``family``: the tuning protocol on the tuning family (docs/tuning-protocol.md): ``abs-hil tune
-lqr --budget 600 --scenarios 20`` from ``tuned``: 15 candidates, J 1.1196 (tuned) →
-1.0832 (best, candidate 13), values to 4 significant digits."""
+lqr --budget 2000 --scenarios 20`` from ``tuned``: 50 candidates, J 1.1196 (tuned) →
+1.0810 (best, candidate 49), values to 4 significant digits."""
 
 PRESETS: dict[str, LqrParams] = {"tuned": TUNED, "family": FAMILY}
 

@@ -50,11 +50,11 @@ TUNED = PiParams()
 """``tuned``: the original tuning (docs/baselines.md: coordinate descent on the paper scenario
 and its two mismatch variants)."""
 
-FAMILY = replace(TUNED, proportional=172.4, integral=1957.0,
+FAMILY = replace(TUNED, proportional=185.8, integral=2161.0,
                  pressure=replace(TUNED.pressure, bandwidth=1600.0, reference_time_constant=0.0005))
 """``family``: the tuning protocol on the tuning family (docs/tuning-protocol.md): ``abs-hil tune
-pi --budget 600 --scenarios 20`` from ``tuned``: 15 candidates, J 1.0913 (tuned) →
-1.0730 (best, candidate 14), values to 4 significant digits."""
+pi --budget 2000 --scenarios 20`` from ``tuned``: 50 candidates, J 1.0913 (tuned) →
+1.0725 (best, candidate 42), values to 4 significant digits."""
 
 PRESETS: dict[str, PiParams] = {"tuned": TUNED, "family": FAMILY}
 

@@ -97,11 +97,11 @@ TUNED = RuleBasedParams()
 """``tuned``: the original tuning (docs/baselines.md: coordinate descent on the paper scenario
 and its two mismatch variants)."""
 
-FAMILY = replace(TUNED, decel_threshold=-59.6, accel_threshold=43.3, slip_threshold=0.155, dump_fraction=0.453,
-                 rebuild_fraction=0.84)
+FAMILY = replace(TUNED, decel_threshold=-79.69, accel_threshold=61.55, slip_threshold=0.1275, dump_fraction=0.3936,
+                 rebuild_fraction=0.7329)
 """``family``: the tuning protocol on the tuning family (docs/tuning-protocol.md): ``abs-hil tune
-rule --budget 600 --scenarios 20`` from ``tuned``: 15 candidates, J 1.3900 (tuned) →
-1.3443 (best, candidate 7), values to 4 significant digits."""
+rule --budget 2000 --scenarios 20`` from ``tuned``: 50 candidates, J 1.3900 (tuned) →
+1.3300 (best, candidate 28), values to 4 significant digits."""
 
 PRESETS: dict[str, RuleBasedParams] = {"tuned": TUNED, "family": FAMILY}
 

@@ -50,11 +50,11 @@ TUNED = SmcParams()
 """``tuned``: the original tuning (docs/baselines.md: coordinate descent on the paper scenario
 and its two mismatch variants)."""
 
-FAMILY = replace(TUNED, gain=103.5, switching=3.493, boundary=0.04098,
-                 pressure=replace(TUNED.pressure, bandwidth=819.6, reference_time_constant=0.003043))
+FAMILY = replace(TUNED, gain=63.19, switching=10.81, boundary=0.06026,
+                 pressure=replace(TUNED.pressure, bandwidth=1408.0, reference_time_constant=0.001058))
 """``family``: the tuning protocol on the tuning family (docs/tuning-protocol.md): ``abs-hil tune
-smc --budget 600 --scenarios 20`` from ``tuned``: 15 candidates, J 1.0959 (tuned) →
-1.0868 (best, candidate 14), values to 4 significant digits."""
+smc --budget 2000 --scenarios 20`` from ``tuned``: 50 candidates, J 1.0959 (tuned) →
+1.0783 (best, candidate 41), values to 4 significant digits."""
 
 PRESETS: dict[str, SmcParams] = {"tuned": TUNED, "family": FAMILY}
 
