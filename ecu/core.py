@@ -21,7 +21,8 @@ With the production sensor preset a measurement pipeline (``ecu.estimation.pipel
 comes first: it turns the ``ProductionReading`` into ω̂, x̂2 and v̂, which the slip-target
 estimator and the controller get instead of the bench's values. Before the brake (the
 lead-in, while the pipeline calibrates) the core is PASSIVE; during a spin-up release
-the release's valves go out and the controller is not stepped (docs/estimation.md).
+the release's valves go out and the controller is not stepped (docs/estimation.md), a
+probe's (an ECU started during a stop, v̂ not known yet) even below the stop speed.
 The sensor plausibility checks (``ecu.plausibility``) run on every braking step with a
 fresh reading, after the slip-target estimator (whose friction observer they read) and
 before the controller; a confirmed fault latches the core in FAILSAFE (base braking, the
@@ -257,7 +258,8 @@ class EcuCore:
                 observer = estimator.observer
                 pipeline.friction(observer.friction, observer.wheel_cylinder_pressure)
             return PASSIVE_COMMAND
-        if measured.vehicle_speed < self.stop_speed:
+        if measured.vehicle_speed < self.stop_speed and not pipeline.probing:
+            # (A probe release, an ECU started during a stop, runs below it: v̂ is not known yet.)
             return PASSIVE_COMMAND
         target, code = self._target(measured, dt, hint_fresh)
         if estimator is not None:

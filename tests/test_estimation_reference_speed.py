@@ -352,3 +352,69 @@ def test_a_requested_release_dumps_within_the_budget_and_anchors_again():
     assert rel.anchored == 2 and rel.spontaneous == 1
     dump = [c == RELEASE_COMMAND for c in commands]
     assert dump.index(False) == 11      # low_time (10 ms) inside the dump, then the restore
+
+
+def _locked_wheel_spinning_up(n: int):
+    """A probe from a full chamber: braking time, true v (30 m/s, −0.5 m/s² while the wheel
+    is free), p_w (14 MPa, empty 0.02–0.12 s), the chamber (empty by 0.1 s) and ω: locked
+    until p_w is gone, then up at 150 m/s² to the road (there at ≈ 0.32 s), rolling on it."""
+    t = np.arange(n) * DT
+    v = 30.0 - 0.5 * t
+    pressure = np.interp(t, [0.0, 0.02, 0.12, 1.0], [14e6, 14e6, 0.0, 0.0])
+    chamber = np.interp(t, [0.0, 0.1, 1.0], [14e6, 0.0, 0.0])
+    wheel = np.minimum(np.maximum(150.0 * (t - 0.12), 0.0), v) / 0.3
+    return t, v, pressure, chamber, wheel
+
+
+def test_a_probe_dumps_at_once_from_an_unknown_speed_anchors_and_hands_over():
+    # An ECU started during a stop on a locked wheel: v̂ = 0 (the wheel's), σ wide, braking
+    # time 0. The ordinary rules hold a release back (below min_speed, within settle); the
+    # probe dumps at once, past the ordinary timeout while the wheel spins up, anchors where
+    # it rolls on the road and gives the valves back with no restore (that pressure locked
+    # the wheel) and no hold.
+    n = 500
+    t, v, pressure, chamber, wheel = _locked_wheel_spinning_up(n)
+    ordinary = SpinUpRelease()
+    ordinary.request()
+    assert all(c is None for c in drive_release(ordinary, wheel, pressure, speed=0.0, sigma=25.0, start=0.0,
+                                                chamber=chamber))
+    rel = SpinUpRelease()
+    rel.probe()
+    commands = drive_release(rel, wheel, pressure, speed=0.0, sigma=25.0, start=0.0, chamber=chamber)
+    assert commands[0] is RELEASE_COMMAND and rel.count == 1 and rel.anchored == 1
+    end = commands.index(None)
+    assert all(c is RELEASE_COMMAND for c in commands[:end])          # a dump only: no restore, no hold
+    assert all(c is None for c in commands[end:])
+    assert 0.32 <= t[end] <= 0.36 and t[end] > ReleaseParams().timeout
+    assert rel.anchor_speed == pytest.approx(v[end], abs=0.05)
+    assert not rel.probing and rel.spontaneous == 0
+
+
+def test_a_probe_keeps_to_max_releases_and_is_asked_for_again_until_an_anchor():
+    _, _, pressure, chamber, wheel = _locked_wheel_spinning_up(500)
+    never = SpinUpRelease(ReleaseParams(max_releases=0))
+    never.probe()
+    assert all(c is None for c in drive_release(never, wheel, pressure, speed=0.0, sigma=25.0, start=0.0,
+                                                chamber=chamber))
+    # The wheel never spins up (it stays locked): the probe times out, restores, holds, and
+    # after min_interval probes again.
+    rel = SpinUpRelease(ReleaseParams(probe_timeout=0.3))
+    rel.probe()
+    commands = drive_release(rel, np.zeros(1200), np.zeros(1200), speed=0.0, sigma=25.0, start=0.0,
+                             chamber=np.where(np.arange(1200) == 0, 14e6, 0.0))
+    assert all(c is RELEASE_COMMAND for c in commands[:300]) and commands[300] is not RELEASE_COMMAND
+    assert rel.count == 2 and rel.anchored == 0 and rel.probing
+    again = commands.index(RELEASE_COMMAND, 300)
+    idle = commands.index(None)
+    assert round((again - idle) * DT, 3) == ReleaseParams().min_interval
+
+
+def test_probe_params_are_checked():
+    with pytest.raises(ConfigError, match=r"estimation\.probe_deceleration"):
+        EstimationParams(probe_deceleration=0.0)
+    with pytest.raises(ConfigError, match=r"estimation\.probe_sigma"):
+        EstimationParams(probe_sigma=-1.0)
+    with pytest.raises(ConfigError, match=r"estimation\.unlearned_zero"):
+        EstimationParams(unlearned_zero=-1.0)
+    with pytest.raises(ConfigError, match=r"releases\.probe_timeout"):
+        ReleaseParams(probe_timeout=0.0)

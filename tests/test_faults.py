@@ -247,3 +247,16 @@ def test_an_accelerometer_case_is_skipped_on_the_ideal_bus_and_edge_faults_repla
     assert kinds["sensor_noise_1rad/s"].amount == pytest.approx(3 * production.plant.sensors.tooth_pitch_error)
     assert all(f.target == "ProductionSensors" and f.start == 1.0 + production.plant.brake_onset
                for f in kinds.values())
+
+
+def test_an_ecu_restarted_on_a_locked_wheel_resumes_control_with_production_sensors():
+    """ecu_kill_restart in small (the short scenario, production sensors): killed for 0.1 s on
+    snow the wheel locks under the de-energised valves; the new ECU has no lead-in and a
+    locked wheel, probes and resumes control, where a dead one leaves the wheel locked."""
+    restart = run_case(SHORT, Case("restart", "", kill_ecu=(0.1, 0.2), forces_base_braking=True),
+                       sensors="production")
+    dead = run_case(SHORT, Case("dead", "", kill_ecu=(0.1, float("inf")), forces_base_braking=True),
+                    sensors="production")
+    assert dead["longest_lock_s"] > 0.5                          # locked to the end of the run
+    assert restart["longest_lock_s"] < 0.25                      # the kill, and the probe's dump
+    assert restart["mode"] == "ACTIVE" and restart["unlogged_frames"] == 0

@@ -21,11 +21,17 @@
     v̂'s uncertainty exceeds its budget, or when a controller's dump anchored far below v̂
     (``ReferenceSpeedEstimator.anchor``: doubted); an anchor at each.
 
+    With no lead-in (an ECU started during a stop) there is no fit: v̂ is the braked wheel's
+    Φ·ω, a lower bound, until the vehicle evidently moves (the wheel turns, or the car
+    decelerates as no grade holds a standing one); then a probe release
+    (``SpinUpRelease.probe``) lets the wheel spin up and its anchor gives v̂.
+
 ``measure(reading, dt)`` returns a ``SensorReading`` of the estimated quantities (ω̂, x̂2, v̂),
 so the core hands every controller and the slip-target estimator the same values.
-``braking`` (the lead-in is over) and ``override`` (the valves are a release's this step)
-tell the core what to do with them. ``friction(...)``: the core passes μ̂ from the
-slip-target estimator's friction observer after each step (the next step's μ̂·g).
+``braking`` (the lead-in is over), ``override`` (the valves are a release's this step) and
+``probing`` (that release is a probe: v̂ is not known yet) tell the core what to do with
+them. ``friction(...)``: the core passes μ̂ from the slip-target estimator's friction
+observer after each step (the next step's μ̂·g).
 
 Everything the pipeline knows is a constant the ECU is built with (``EstimationParams``:
 teeth, the nominal wheel radius, sensor noise levels and the accelerometer's nominal
@@ -71,6 +77,17 @@ class EstimationParams(Params):
     and the frames still waiting when the brake is recognised are dropped: the pressure
     rises (and is recognised) before the wheel slows, but a wheel that already slips must
     not weigh in at the end of the fit, where a block moves the slope most.
+    A brake that comes on with no lead-in (an ECU started during a stop, docs/estimation.md):
+    probe_sigma (m/s): 1σ of v̂ at the start, Φ·ω being a lower bound only (an anchor at any
+    speed must pass the gate from there). probe_speed (m/s), probe_deceleration (m/s²): the
+    vehicle evidently moves, and a probe release (``releases.SpinUpRelease.probe``) finds v̂,
+    once its wheel turns faster than Φ·ω = probe_speed or the accelerometer (through the
+    friction observer's low-pass) shows a deceleration above probe_deceleration, more than
+    a grade gives a car that stands with its brake held (2 m/s²: a 20 % ramp).
+    unlearned_zero (Pa), unlearned_slip (–): with the nominal pressure zero (no quiet
+    samples to learn it) p_w may read high by the sensor's offset: the releases' anchor
+    pressure rises by unlearned_zero, and an anchor's σ gains unlearned_slip of its speed,
+    the slip that pressure may leave a free wheel (60 kPa: 0.5 % on snow, μ'(0) = 3).
     """
 
     _key_prefix: ClassVar[str] = "estimation"
@@ -89,6 +106,11 @@ class EstimationParams(Params):
     unseen_grade: float = 0.03
     lag_compensation: bool = True
     max_lag: float = 0.05
+    probe_speed: float = 1.0
+    probe_deceleration: float = 2.0
+    probe_sigma: float = 25.0
+    unlearned_zero: float = 5e4
+    unlearned_slip: float = 0.005
 
     def __post_init__(self) -> None:
         require_int("estimation.min_zero_samples", self.min_zero_samples, 1, 1_000_000)
@@ -97,6 +119,11 @@ class EstimationParams(Params):
         require_range("estimation.pressure_time_constant", self.pressure_time_constant, 0.0, 1.0, low_open=True)
         require_range("estimation.unseen_grade", self.unseen_grade, 0.0, 10.0)
         require_range("estimation.max_lag", self.max_lag, 0.0, 1.0)
+        require_range("estimation.probe_speed", self.probe_speed, 0.0, 100.0)
+        require_range("estimation.probe_deceleration", self.probe_deceleration, 0.0, 100.0, low_open=True)
+        require_range("estimation.probe_sigma", self.probe_sigma, 0.0, 1000.0, low_open=True)
+        require_range("estimation.unlearned_zero", self.unlearned_zero, 0.0, 1e6)
+        require_range("estimation.unlearned_slip", self.unlearned_slip, 0.0, 1.0)
         if not isinstance(self.lag_compensation, bool):
             raise ConfigError("estimation.lag_compensation", "true or false", self.lag_compensation)
         for name, kind in (("model", ModelParams), ("wheel_speed", EdgeSpeedParams),
@@ -111,6 +138,7 @@ class IdealPipeline:
 
     braking = True
     override = None
+    probing = False
     sigma = 0.0
 
     def reset(self) -> None:
@@ -127,9 +155,10 @@ class ProductionPipeline:
     """The production preset's estimation (see the module docstring).
 
     After ``measure``: ``wheel_speed`` (rad/s), ``pressure`` (Pa), ``speed`` (v̂, m/s),
-    ``sigma`` (1σ of v̂, m/s), ``braking``, ``override``, ``time`` (s: the frame's sample
-    time on the ECU's own base, the sample periods counted from the first frame, 0),
-    ``brake_time`` (s when the brake was recognised, NaN before).
+    ``sigma`` (1σ of v̂, m/s), ``braking``, ``override``, ``probing`` (the override is a probe
+    release's: v̂ is not known yet), ``time`` (s: the frame's sample time on the ECU's own
+    base, the sample periods counted from the first frame, 0), ``brake_time`` (s when the
+    brake was recognised, NaN before).
     """
 
     def __init__(self, params: EstimationParams = EstimationParams()) -> None:
@@ -149,6 +178,8 @@ class ProductionPipeline:
         self._pitch = params.wheel_speed.pitch
         self._max_lag = params.max_lag
         self._lag_compensation = params.lag_compensation
+        self._probe_speed = params.probe_speed
+        self._probe_deceleration = params.probe_deceleration
         self.reset()
 
     def reset(self) -> None:
@@ -174,6 +205,14 @@ class ProductionPipeline:
         self._pending: deque[tuple[float, int, float, float]] = deque()   # fit samples within the guard
         self._friction = math.nan
         self._wheel_cylinder_pressure = math.nan
+        self._unknown = False          # braking with no lead-in, no probe, no anchor yet: v̂ not known
+
+    @property
+    def probing(self) -> bool:
+        """The override is a probe release's (the brake came on with no lead-in, the vehicle
+        moving): v̂ is not known until its anchor, so the core lets it have the valves even
+        while v̂ is below the stop speed."""
+        return self.releases.probing
 
     def friction(self, friction: float, wheel_cylinder_pressure: float = math.nan) -> None:
         """μ̂ (and p_w, Pa) of the friction observer after this step, for the next one."""
@@ -239,13 +278,28 @@ class ProductionPipeline:
             speed = flt.speed
             sigma = flt.sigma
             road = flt.accel
+            if self._unknown:
+                if radius * w > self._probe_speed or -filtered > self._probe_deceleration:
+                    # v̂ is not known (no lead-in) and the vehicle evidently moves: the wheel
+                    # turns, or the car decelerates as no grade holds one that stands with its
+                    # brake on. A probe release lets the wheel spin up; its anchor gives v̂.
+                    self._unknown = False
+                    rel.probe()
+                else:
+                    # Not known, and no sign of motion: v̂ is the braked wheel's (the filter's
+                    # integral from an offset no lead-in measured is no speed: on a hill it
+                    # would grow and dump the brake of a car that stands).
+                    speed = radius * w
+            probing = rel.probing
             self.override = rel.update(t - self.brake_time, speed, sigma, w, radius, p_w, chamber, dt,
                                        period, road, reading.wheel_edge_age < 1.5 * period,
                                        self._inlet_gain * math.sqrt(head if head > 0.0 else 0.0))
             if rel.anchor_ready:
-                # A release's anchor (the override goes on with its restore) is trusted; a
-                # controller's dump far below v̂ is weighed at the gate and asks for a release.
-                flt.anchor(rel.anchor_speed, rel.anchor_variance, self.override is not None)
+                self._unknown = False
+                # A release's anchor (the override goes on with its restore, or a probe ends at
+                # it) is trusted; a controller's dump far below v̂ is weighed at the gate and
+                # asks for a release.
+                flt.anchor(rel.anchor_speed, rel.anchor_variance, self.override is not None or probing)
                 if flt.discounted:
                     rel.request()
                 speed = flt.speed
@@ -277,6 +331,10 @@ class ProductionPipeline:
         flt = self.filter
         fit.finish()
         self.releases.disturbance = fit.disturbance
+        if self.zero.samples < self.params.min_zero_samples:
+            # The nominal zero (no quiet samples): p_w may read high by the sensor's offset.
+            self.releases.pressure_margin = self.params.unlearned_zero
+            self.releases.slip_sigma = self.params.unlearned_slip
         if fit.ready and math.isfinite(fit.offset_sigma):
             speed = fit.speed_at(t, self._accel_integral)
             offset_var = fit.offset_sigma ** 2
@@ -293,8 +351,12 @@ class ProductionPipeline:
             flt.initialise(speed, fit.offset, speed_var, cov, offset_var)
         else:
             # No lead-in to speak of (an ECU started during a stop): the wheel is all it has,
-            # and it may slip: 10 % of its speed, so the first release comes as soon as it may;
-            # the road is level as far as anyone knows.
-            speed = self._radius * wheel_speed
-            grade = self.params.calibration.grade_prior
-            flt.initialise(speed, flt.b, (0.1 * speed) ** 2 + 0.01, 0.0, grade * grade + self.params.unseen_grade ** 2)
+            # and a braked wheel is a lower bound of v only (it may slip, or be locked at 0):
+            # v̂ starts there, with a σ that lets any anchor pass the gate, and as soon as the
+            # vehicle evidently moves a probe release finds it (``measure``). The road is
+            # level as far as anyone knows.
+            p = self.params
+            grade = p.calibration.grade_prior
+            flt.initialise(self._radius * wheel_speed, flt.b, p.probe_sigma * p.probe_sigma, 0.0,
+                           grade * grade + p.unseen_grade ** 2)
+            self._unknown = True

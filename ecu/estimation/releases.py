@@ -42,7 +42,10 @@ Such an anchor is less sure than a release's (an oscillating wheel that still sl
 the test at a turning point): the filter weighs one far below v̂ at its gate and the
 pipeline answers it with a release (``request``: whatever σ says; its dump anchors again).
 No release below ``min_speed``, in the first ``settle`` seconds of braking, within
-``min_interval`` of the last one, or after ``max_releases``. Every release's braking time
+``min_interval`` of the last one, or after ``max_releases``. A probe (``probe``: an ECU that
+starts braking with no lead-in, where v̂ is not known, docs/estimation.md) is a requested
+release that the first two rules do not hold back: it dumps at once, whatever v̂ says, and
+is asked for again after each release until an anchor comes. Every release's braking time
 counts in the stop's metrics like any other (docs/estimation.md has the trade-off measured).
 
 ω' is the difference of the measured ω over ``acceleration_span`` s, or 3 edge periods if
@@ -100,6 +103,9 @@ class ReleaseParams(Params):
     disturbance_time: s; a disturbance that moves a free wheel at a m/s² (RMS, measured in
     the lead-in) may have carried it a·disturbance_time off the road by the time it passes
     the rolling test (the wheel turns round above the road too): that is in the anchor's σ.
+    probe_timeout: s, the longest dump of a probe (``SpinUpRelease.probe``), whose wheel may
+    start locked under a full chamber: from the supply pressure the chamber empties in ≈ 0.1 s,
+    p_w follows a line delay later, and a locked wheel spins up to 40 m/s on snow in ≈ 0.25 s.
     """
 
     _key_prefix: ClassVar[str] = "releases"
@@ -124,6 +130,7 @@ class ReleaseParams(Params):
     gate: float = 4.0
     gate_fraction: float = 0.3
     disturbance_time: float = 0.01
+    probe_timeout: float = 0.6
 
     def __post_init__(self) -> None:
         require_int("releases.max_releases", self.max_releases, 0, 1000)
@@ -146,6 +153,7 @@ class ReleaseParams(Params):
         require_range("releases.gate", self.gate, 0.0, 1000.0, low_open=True)
         require_range("releases.gate_fraction", self.gate_fraction, 0.0, 10.0)
         require_range("releases.disturbance_time", self.disturbance_time, 0.0, 10.0)
+        require_range("releases.probe_timeout", self.probe_timeout, 0.0, 10.0, low_open=True)
 
     def anchor_variance(self, speed: float, disturbance: float = 0.0) -> float:
         """An anchor's variance at v̂ = ``speed`` with a free wheel disturbed at ``disturbance``
@@ -161,7 +169,8 @@ class SpinUpRelease:
 
     After an ``update`` with ``anchor_ready``, ``anchor_speed`` and ``anchor_variance`` are the
     measurement for the reference speed. ``count`` releases so far, ``anchored`` anchors in
-    all, ``spontaneous`` of them outside a release, ``time_released`` s with the valves.
+    all, ``spontaneous`` of them outside a release, ``time_released`` s with the valves;
+    ``probing``: the release running now is a probe (``probe``).
     """
 
     __slots__ = (
@@ -171,6 +180,7 @@ class SpinUpRelease:
         "_last_end",
         "_low_since",
         "_pressure_before",
+        "_probe",
         "_requested",
         "_restore_started",
         "_same",
@@ -185,6 +195,9 @@ class SpinUpRelease:
         "disturbance",
         "params",
         "phase",
+        "pressure_margin",
+        "slip_sigma",
+        "probing",
         "spontaneous",
         "time_released",
     )
@@ -213,8 +226,12 @@ class SpinUpRelease:
         self._armed = False
         self._low_since = math.inf
         self._requested = False
+        self._probe = False                # a probe is asked for until an anchor comes
+        self.probing = False
         self._dt = -1.0
         self.disturbance = 0.0             # m/s², RMS; the lead-in's (the pipeline sets it)
+        self.pressure_margin = 0.0         # Pa the pressure zero may be off (the pipeline sets it)
+        self.slip_sigma = 0.0              # 1σ of the slip a free wheel may keep then (the pipeline sets it)
 
     @property
     def active(self) -> bool:
@@ -280,7 +297,7 @@ class SpinUpRelease:
             return self._restore_command(target - pressure, inlet_rate)
         if wheel_cylinder_pressure > p.rearm_pressure:
             self._armed = True             # a new low-pressure episode may anchor once
-        if wheel_cylinder_pressure < p.anchor_pressure:
+        if wheel_cylinder_pressure < p.anchor_pressure + self.pressure_margin:
             if self._low_since > braking_time:
                 self._low_since = braking_time
         else:
@@ -290,10 +307,15 @@ class SpinUpRelease:
             mismatch = wheel_radius * accel - road_acceleration
             innovation = wheel_radius * wheel_speed - speed
             variance = p.anchor_variance(speed, self.disturbance)
+            if self.slip_sigma > 0.0:
+                # The pressure zero is not known: the wheel may keep the slip the margin leaves.
+                keep = self.slip_sigma * wheel_radius * wheel_speed
+                variance += keep * keep
             limit = p.gate * math.sqrt(sigma * sigma + variance) + p.gate_fraction * speed
             if -p.rolling_acceleration < mismatch < p.rolling_acceleration and -limit <= innovation <= limit:
                 # The brake torque is gone and the wheel moves with the road: it rolls on it.
                 self._armed = False
+                self._probe = False
                 self.anchor_ready = True
                 self.anchor_speed = wheel_radius * wheel_speed
                 self.anchor_variance = variance
@@ -301,23 +323,31 @@ class SpinUpRelease:
                 if phase is ReleasePhase.IDLE:
                     self.spontaneous += 1
                     return None
+                if self.probing:
+                    # v̂ is known now: the controller takes the valves on a free wheel and an
+                    # empty chamber, as at a brake onset (the pressure before the probe is the
+                    # one that locked the wheel: restoring it would lock it again).
+                    self._end(braking_time)
+                    return None
                 return self._restore(braking_time, dt, pressure, inlet_rate)
         if phase is ReleasePhase.IDLE:
-            if not (self.count < p.max_releases and speed > p.min_speed and braking_time >= p.settle
+            probe = self._probe
+            if not (self.count < p.max_releases and (probe or (speed > p.min_speed and braking_time >= p.settle))
                     and braking_time - self._last_end >= p.min_interval
-                    and (sigma > p.budget * speed or self._requested)):
+                    and (sigma > p.budget * speed or self._requested or probe)):
                 return None
             self.phase = ReleasePhase.DUMP
+            self.probing = probe
             self.count += 1
             self._started = braking_time
             self._pressure_before = pressure
-            if self._requested:
-                # Asked for after a doubtful anchor: this dump anchors again, once the wheel has
-                # been free for ``low_time`` within it.
+            if self._requested or probe:
+                # Asked for after a doubtful anchor, or a probe: this dump anchors (again), once
+                # the wheel has been free for ``low_time`` within it.
                 self._requested = False
                 self._armed = True
                 self._low_since = math.inf
-        elif braking_time - self._started >= p.timeout:
+        elif braking_time - self._started >= (p.probe_timeout if self.probing else p.timeout):
             return self._restore(braking_time, dt, pressure, inlet_rate)
         self.time_released += dt
         return RELEASE_COMMAND
@@ -326,6 +356,13 @@ class SpinUpRelease:
         """Release at the next step the rules allow, whatever σ says (an anchor far below v̂
         that may have been a wheel that still slips: the release's own anchor tells)."""
         self._requested = True
+
+    def probe(self) -> None:
+        """Release at once and until an anchor comes, whatever v̂, σ, ``min_speed`` and ``settle``
+        say (``max_releases`` and ``min_interval`` still hold): the brake came on with no
+        lead-in and the vehicle evidently moves, so the braked wheel's speed is only a lower
+        bound of v; the release lets it spin up to the road and its anchor gives v̂."""
+        self._probe = True
 
     def _restore(self, braking_time: float, dt: float, pressure: float, inlet_rate: float) -> ValveCommand:
         self.phase = ReleasePhase.RESTORE
@@ -342,4 +379,5 @@ class SpinUpRelease:
 
     def _end(self, braking_time: float) -> None:
         self.phase = ReleasePhase.IDLE
+        self.probing = False
         self._last_end = braking_time
