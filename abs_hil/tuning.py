@@ -190,7 +190,7 @@ class Tuner:
                                time_limit=self.time_limit, priority=1)
             self.stops += len(cells)
             record = {"candidate": len(self.evaluations), "controller": self.controller, "values": dict(values),
-                      **protocol(self.context, len(self.texts), self.sensors),
+                      **protocol(self.context, len(self.texts), self.sensors, self.controller),
                       **objective(result.rows), "stops": self.stops, "wall_time_s": time.perf_counter() - started,
                       "cpu_time_s": sum(r.get("cell_cpu_time_s") or 0.0 for r in result.rows),
                       "errors": sorted({r["error"] for r in result.rows if r.get("error")})[:3]}
@@ -244,27 +244,37 @@ class Tuner:
                 "preset": preset_text(self.controller, best["values"])}
 
 
-def protocol(context: Mapping[str, Any], scenarios: int, sensors: str) -> dict[str, Any]:
+def protocol(context: Mapping[str, Any], scenarios: int, sensors: str, controller: str) -> dict[str, Any]:
     """What a candidate's J depends on besides its values: the family's spec hash, the number
-    of scenarios and the sensor preset (each evaluation record carries them)."""
-    return {"spec_hash": context["spec_hash"], "scenarios": scenarios, "sensors": sensors}
+    of scenarios, the sensor preset, a cell's time limit (a stop over it counts as failed)
+    and the values of the ``tuned`` preset the candidates change (``base_digest``,
+    ``ecu.registry.preset_digest``: its fields outside the search space act too). Each
+    evaluation record carries them."""
+    from ecu.registry import preset_digest
+
+    return {"spec_hash": context["spec_hash"], "scenarios": scenarios, "sensors": sensors,
+            "time_limit_s": context["time_limit_s"], "base_digest": preset_digest(controller, "tuned")}
 
 
 def earlier_records(log: Path, expected: Mapping[str, Any]) -> list[dict[str, Any]]:
     """The evaluation records of an earlier run in ``log``, checked to come from the same
-    protocol (``expected``: ``protocol``'s keys).
+    protocol (``expected``: ``protocol``'s keys). A last line cut short (a run killed while
+    writing it) is dropped.
 
     Raises:
-        ConfigError: a line is not a record, or a record was run under another protocol (or
-            before records said which).
+        ConfigError: a line other than the last is not a record, or a record was run under
+            another protocol (or before records said which).
     """
     records = []
-    for number, line in enumerate(log.read_text(encoding="utf-8").splitlines(), start=1):
+    lines = log.read_text(encoding="utf-8").splitlines()
+    for number, line in enumerate(lines, start=1):
         if not line.strip():
             continue
         try:
             record = json.loads(line)
         except json.JSONDecodeError as exc:
+            if number == len(lines):
+                break
             raise ConfigError(f"{log}:{number}", "a JSON evaluation record") from exc
         theirs = {key: record.get(key) for key in expected} if isinstance(record, dict) else None
         if theirs != dict(expected):
@@ -272,6 +282,17 @@ def earlier_records(log: Path, expected: Mapping[str, Any]) -> list[dict[str, An
                               f"under {theirs}: give another --out")
         records.append(record)
     return records
+
+
+def keep_aside(log: Path) -> Path:
+    """Move an earlier run's log out of the way before a resumed run writes its own (the
+    records it replays are written again; any it does not are kept here): the first free
+    ``evaluations.before-resume-K.jsonl`` beside it."""
+    k = 1
+    while (kept := log.with_name(f"{log.stem}.before-resume-{k}{log.suffix}")).exists():
+        k += 1
+    log.replace(kept)
+    return kept
 
 
 def preset_text(controller: str, values: Mapping[str, float]) -> str:
@@ -338,7 +359,9 @@ def run_command(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise ConfigError("--out", "a folder (or a path to make one at)", str(out))
-    expected = {"spec_hash": spec.digest, "scenarios": args.scenarios, "sensors": args.sensors}
+    identity = project_identity()
+    context = {"dt": spec.dt, "time_limit_s": args.time_limit, "family": spec.name, "spec_hash": spec.digest,
+               "seed": spec.seed, **identity}
     earlier: dict[str, list[dict[str, Any]]] = {}
     for controller in controllers:
         log = out / controller / "evaluations.jsonl"
@@ -346,16 +369,13 @@ def run_command(args: argparse.Namespace) -> int:
             if not args.resume:
                 raise ConfigError("--out", f"a folder without an earlier tuning of {controller} ({log} exists): "
                                   "give --resume to replay it, or another --out", str(out))
-            earlier[controller] = earlier_records(log, expected)
+            earlier[controller] = earlier_records(log, protocol(context, args.scenarios, args.sensors, controller))
     folder = out / "scenarios"
     folder.mkdir(parents=True, exist_ok=True)
     texts = {}
     for scenario in draw_scenarios(spec, args.scenarios):
         path = write_scenario(scenario, folder / scenario_file_name(scenario))
         texts[path.name] = path.read_text(encoding="utf-8")
-    identity = project_identity()
-    context = {"dt": spec.dt, "time_limit_s": args.time_limit, "family": spec.name, "spec_hash": spec.digest,
-               "seed": spec.seed, **identity}
     print(f"abs-hil tune: {', '.join(controllers)} on {args.scenarios} scenarios of {spec.name} (spec "
           f"{spec.digest}, seed {spec.seed}) × {len(MODES)} modes, {args.sensors} sensors, budget "
           f"{args.budget} stops each", flush=True)
@@ -365,6 +385,10 @@ def run_command(args: argparse.Namespace) -> int:
             folder = out / controller
             folder.mkdir(parents=True, exist_ok=True)
             log = folder / "evaluations.jsonl"
+            if controller in earlier:
+                kept = keep_aside(log)
+                print(f"  {controller}: the earlier records are kept in {kept}; those the search asks for again "
+                      "are replayed", flush=True)
             log.write_text("")
             tuner = Tuner(client, controller, texts, context, dt=spec.dt, budget=args.budget,
                           time_limit=args.time_limit, log=log, sensors=args.sensors)

@@ -396,7 +396,7 @@ def test_resume_refuses_rows_of_a_preset_whose_values_have_changed(tmp_path):
     assert preset_digest("ndo", "family") != preset_digest("ndo", "tuned")
     assert preset_digest("ndo", "tuned", {"k1": 30.0}) != preset_digest("ndo", "tuned")
     path.write_text(json.dumps(row) + "\n" + json.dumps(older) + "\n")
-    with pytest.raises(ConfigError, match=r"ndo:family .* other values \(digest None\)"):
+    with pytest.raises(ConfigError, match=r"ndo:family .* written before rows recorded them"):
         rowfile.resume_rows(path, "h", "evaluation", digests)
     assert len(rowfile.resume_rows(path, "h", "evaluation", {("rule", "tuned"): "x"})) == 2
 

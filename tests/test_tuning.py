@@ -11,7 +11,7 @@ import pytest
 from abs_common.errors import ConfigError
 from abs_hil import tuning
 from abs_hil.cli import main
-from ecu.registry import FACTORIES, controller_params, presets
+from ecu.registry import FACTORIES, controller_params, preset_digest, presets
 
 
 def test_every_controller_has_a_space_of_three_to_six_parameters_containing_its_tuned_preset():
@@ -83,12 +83,32 @@ def test_a_protocol_run_spends_its_budget_on_common_scenarios_and_keeps_the_best
     again = [json.loads(line) for line in (out / "pi" / "evaluations.jsonl").read_text().splitlines()]
     assert [e["objective"] for e in again] == [e["objective"] for e in evaluations]
     assert all(e.get("replayed") for e in again)
+    kept = out / "pi" / "evaluations.before-resume-1.jsonl"      # the earlier log, never lost
+    assert [json.loads(line)["objective"] for line in kept.read_text().splitlines()] == \
+        [e["objective"] for e in evaluations]
     # another protocol (sensors, scenarios) is refused in one line before any work
-    for extra in (["--sensors", "production"], ["--scenarios", "1", "--budget", "10"]):
+    for extra in (["--sensors", "production"], ["--scenarios", "1", "--budget", "10"], ["--time-limit", "60"]):
         capsys.readouterr()
         assert main([*args, "--resume", *extra]) == 2
         lines = capsys.readouterr().err.strip().splitlines()
         assert len(lines) == 1 and "--resume" in lines[0] and "another --out" in lines[0], lines
+
+
+def test_resume_reads_only_records_of_the_same_protocol_and_drops_a_torn_last_line(tmp_path):
+    context = {"spec_hash": "h", "time_limit_s": 300.0}
+    expected = tuning.protocol(context, 20, "ideal", "ndo")
+    assert expected["base_digest"] == preset_digest("ndo", "tuned") != tuning.protocol(context, 20, "ideal",
+                                                                                        "smc")["base_digest"]
+    log = tmp_path / "evaluations.jsonl"
+    record = {"candidate": 0, "values": {"k1": 110.0}, "objective": 1.08, **expected}
+    log.write_text(json.dumps(record) + "\n" + json.dumps(record)[:30])
+    assert tuning.earlier_records(log, expected) == [record]
+    log.write_text(json.dumps({**record, "base_digest": "0000"}) + "\n")     # the tuned preset changed since
+    with pytest.raises(ConfigError, match="--resume"):
+        tuning.earlier_records(log, expected)
+    log.write_text(json.dumps(record)[:30] + "\n" + json.dumps(record) + "\n")
+    with pytest.raises(ConfigError, match=r"evaluations\.jsonl:1"):
+        tuning.earlier_records(log, expected)
 
 
 # --------------------------------------------------------------------------- the NDO's ablations

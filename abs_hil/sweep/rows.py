@@ -84,10 +84,15 @@ def resume_rows(journal: Path, spec_hash: str, family: str,
     for (controller, gains), digest in (digests or {}).items():
         stale = sorted({str(r.get("gains_digest")) for r in rows
                         if r["controller"] == controller and r["gains"] == gains} - {digest})
+        if stale == ["None"]:
+            raise ConfigError("--resume", f"rows of {controller}:{gains} that record its values (digest {digest}), "
+                              f"but {journal} holds rows of that preset written before rows recorded them: they "
+                              "cannot be told from another preset's; give another --out")
         if stale:
             raise ConfigError("--resume", f"rows of {controller}:{gains} with its values now (digest {digest}), but "
-                              f"{journal} holds rows of that preset with other values (digest {', '.join(stale)}): "
-                              "the preset has changed since; give another --out")
+                              f"{journal} holds rows of that preset with other values (digest "
+                              f"{', '.join(d for d in stale if d != 'None')}): the preset has changed since; give "
+                              "another --out")
     return rows
 
 

@@ -50,7 +50,11 @@ counts in the stop's metrics like any other (docs/estimation.md has the trade-of
 
 ω' is the difference of the measured ω over ``acceleration_span`` s, or 3 edge periods if
 that is longer (a speed that changes only at edges does not look level between them, and
-a few periods average the teeth's pitch errors where they are not learned yet).
+a few periods average the teeth's pitch errors where they are not learned yet). Known and
+left as it is: the difference reaches one step further back than it divides by (the ring's
+head holds the previous step's ω), so ω' reads (n + 1)/n high, about 10 % at the 10 ms
+span. The rolling test's threshold was chosen with it; mending it changes every production
+stop and wants that threshold chosen again on the tuning family (docs/estimation.md).
 """
 
 from __future__ import annotations
