@@ -265,17 +265,10 @@ def earlier_records(log: Path, expected: Mapping[str, Any]) -> list[dict[str, An
         ConfigError: a line other than the last is not a record, or a record was run under
             another protocol (or before records said which).
     """
+    from .sweep.rows import read_json_lines
+
     records = []
-    lines = log.read_text(encoding="utf-8").splitlines()
-    for number, line in enumerate(lines, start=1):
-        if not line.strip():
-            continue
-        try:
-            record = json.loads(line)
-        except json.JSONDecodeError as exc:
-            if number == len(lines):
-                break
-            raise ConfigError(f"{log}:{number}", "a JSON evaluation record") from exc
+    for number, record in read_json_lines(log, "a JSON evaluation record"):
         theirs = {key: record.get(key) for key in expected} if isinstance(record, dict) else None
         if theirs != dict(expected):
             raise ConfigError("--resume", f"evaluations run under {dict(expected)}, but {log}:{number} was run "

@@ -41,20 +41,33 @@ def read_journal(path: str | Path) -> list[dict[str, Any]]:
         ConfigError: a line other than the last is not a row.
     """
     rows: list[dict[str, Any]] = []
+    for number, row in read_json_lines(path, "a JSON row (the file is not a sweep's journal)"):
+        if not isinstance(row, dict) or any(k not in row for k in (*KEY_COLUMNS, "spec_hash", "status")):
+            raise ConfigError(f"{path}:{number}", f"a row with {', '.join(KEY_COLUMNS)}, spec_hash and status")
+        rows.append(row)
+    return rows
+
+
+def read_json_lines(path: str | Path, expected: str) -> list[tuple[int, Any]]:
+    """(line number, value) of each non-blank JSON line of ``path`` (a journal: the sweep's
+    rows, the tuner's evaluation records); a last line cut short (the one being written when
+    the process was killed) is dropped.
+
+    Raises:
+        ConfigError: a line other than the last is not JSON (``expected`` says what it should be).
+    """
+    values: list[tuple[int, Any]] = []
     lines = Path(path).read_text(encoding="utf-8").splitlines()
     for number, line in enumerate(lines, start=1):
         if not line.strip():
             continue
         try:
-            row = json.loads(line)
+            values.append((number, json.loads(line)))
         except json.JSONDecodeError as exc:
             if number == len(lines):
-                break                      # the row being written when the sweep was killed
-            raise ConfigError(f"{path}:{number}", "a JSON row (the file is not a sweep's journal)") from exc
-        if not isinstance(row, dict) or any(k not in row for k in (*KEY_COLUMNS, "spec_hash", "status")):
-            raise ConfigError(f"{path}:{number}", f"a row with {', '.join(KEY_COLUMNS)}, spec_hash and status")
-        rows.append(row)
-    return rows
+                break
+            raise ConfigError(f"{path}:{number}", expected) from exc
+    return values
 
 
 def latest(rows: Iterable[Mapping[str, Any]]) -> list[dict[str, Any]]:
