@@ -17,8 +17,9 @@ with a stop that errs or does not end within the scenario's duration counted as
 stop distance / ideal = FAILED_RATIO. The search ends when the next candidate would exceed
 ``--budget`` stops (the same for every controller) or when Nelder–Mead converges; the best
 candidate seen is the result. DIR/CONTROLLER/evaluations.jsonl holds every candidate
-(values, J, its two terms, stops so far, and the protocol it was run under: the family's
-spec hash, the scenario count and the sensors, which ``--resume`` checks before any work);
+(values, J, its two terms, stops so far, and the protocol it was run under: ``protocol``'s
+family spec hash, scenario count, sensors, cell time limit and the ``tuned`` preset's digest,
+which ``--resume`` checks before any work; the earlier log is kept aside, ``keep_aside``);
 DIR/CONTROLLER/result.json the best, J of the
 ``tuned`` preset (the first candidate) and the ``family`` preset as Python to paste into
 the controller's module.
@@ -346,6 +347,8 @@ def run_command(args: argparse.Namespace) -> int:
                           "at least)", args.budget)
     if args.workers is not None and not 1 <= args.workers <= 1024:
         raise ConfigError("--workers", "an integer in [1, 1024]", args.workers)
+    if not (math.isfinite(args.time_limit) and 0.0 < args.time_limit <= 86_400.0):
+        raise ConfigError("--time-limit", "a number of seconds in (0, 86400]", args.time_limit)
     if args.sensors not in SENSOR_PRESETS:
         raise ConfigError("--sensors", f"one of {', '.join(SENSOR_PRESETS)}", args.sensors)
     spec = load_family(FAMILY)

@@ -52,7 +52,8 @@ def test_a_value_out_of_its_range_or_an_unknown_key_is_refused_by_name():
 def test_bad_options_are_refused_in_one_line(capsys, tmp_path):
     for extra, fragment in [(["nope"], "controllers"), (["ndo,ndo"], "each once"),
                             (["ndo", "--scenarios", "0"], "--scenarios"), (["ndo", "--budget", "3"], "--budget"),
-                            (["ndo", "--sensors", "perfect"], "--sensors")]:
+                            (["ndo", "--sensors", "perfect"], "--sensors"),
+                            (["ndo", "--time-limit", "nan"], "--time-limit")]:
         assert main(["tune", *extra, "--out", str(tmp_path / "t")]) == 2
         lines = capsys.readouterr().err.strip().splitlines()
         assert len(lines) == 1 and fragment in lines[0], (extra, lines)

@@ -10,6 +10,7 @@ computed once per scenario by ``ideal_of``), the cell's parameters and its prove
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 import tomllib
@@ -149,6 +150,16 @@ def ideal_of(scenario_toml: str) -> dict[str, float]:
             "duration": scenario.duration}
 
 
+@functools.lru_cache(maxsize=256)
+def _digest(controller: str, gains: str, values: tuple[tuple[str, float], ...]) -> str | None:
+    """``preset_digest`` once per (controller, preset, values), not once per row; None for
+    values the preset does not have (the cell's error says so)."""
+    try:
+        return preset_digest(controller, gains, dict(values) or None)
+    except ConfigError:
+        return None
+
+
 def make_row(cell: Cell, *, outcome: dict[str, Any] | None, ideal: dict[str, Any] | None,
              context: dict[str, Any], worker: str | None = None, wall: float | None = None,
              error: str | None = None) -> dict[str, Any]:
@@ -161,10 +172,7 @@ def make_row(cell: Cell, *, outcome: dict[str, Any] | None, ideal: dict[str, Any
     """
     row: dict[str, Any] = dict.fromkeys(ROW_COLUMNS)
     row.update(cell.as_dict())
-    try:
-        row["gains_digest"] = preset_digest(cell.controller, cell.gains, dict(cell.values) or None)
-    except ConfigError:                    # (values the preset does not have: the cell's error says so)
-        row["gains_digest"] = None
+    row["gains_digest"] = _digest(cell.controller, cell.gains, cell.values)
     row.update({k: context.get(k) for k in ("dt", "time_limit_s", "family", "spec_hash", "seed",
                                              "project_version", "project_commit", "index")})
     if ideal is not None:

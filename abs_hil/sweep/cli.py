@@ -97,10 +97,10 @@ def _unique(items: Sequence[str]) -> list[str]:
 def cell_label(cell: Mapping[str, Any]) -> str:
     """A summary cell's name as the tables print it: ``smc:family/estimate/ideal`` and
     `` (oracle)`` for an oracle cell."""
-    name = "/".join(str(cell[k]) for k in ("slip_target", "sensors"))
-    label = f"{cell['controller']}:{cell['gains']}/{name}"
     from ecu.registry import information_label
 
+    name = "/".join(str(cell[k]) for k in ("slip_target", "sensors"))
+    label = f"{cell['controller']}:{cell['gains']}/{name}"
     return label + information_label(str(cell.get("information")))
 
 
